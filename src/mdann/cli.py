@@ -1,0 +1,183 @@
+"""The ``mdann`` command line: a thin layer over the public functions.
+
+Errors a user can fix (:class:`~mdann.errors.MdannError`) print as one line, ``mdann: error: ...``,
+with exit status 2; ``--debug`` shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from mdann.errors import ConfigurationError, DatasetError, MdannError
+
+EXIT_USER_ERROR = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but usage errors become :class:`ConfigurationError` (one line, exit 2, like the rest)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        raise ConfigurationError(f"{message} (see `{self.prog} --help`)")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {value}")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be non-negative, got {value}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be positive and finite, got {text}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from mdann.simulate import SOLVERS
+    from mdann.systems import SYSTEMS
+
+    parser = _Parser(prog="mdann", description=__doc__.splitlines()[0])
+    parser.add_argument("--debug", action="store_true", help="show full tracebacks")
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    simulate = commands.add_parser(
+        "simulate",
+        help="generate a ground-truth dataset (train and test splits) for a benchmark system",
+        description="Generate the paper's data protocol for SYSTEM and print its conservation summary.",
+    )
+    simulate.add_argument("system", metavar="SYSTEM", help=f"one of: {', '.join(SYSTEMS)}")
+    simulate.add_argument("--out", required=True, type=Path, help="output directory")
+    simulate.add_argument("--param", action="append", metavar="NAME=VALUE", help="system parameter, e.g. m2=200 (repeatable)")
+    simulate.add_argument("--n-train", type=_positive_int, default=100, help="training trajectories (default 100)")
+    simulate.add_argument("--n-test", type=_positive_int, default=100, help="test trajectories (default 100)")
+    simulate.add_argument("--t-train", type=_positive_float, default=5.0, help="training horizon in s (default 5)")
+    simulate.add_argument("--t-test", type=_positive_float, default=15.0, help="test horizon in s (default 15)")
+    simulate.add_argument("--dt", type=_positive_float, default=0.01, help="output step in s (default 0.01)")
+    simulate.add_argument("--seed", type=_non_negative_int, default=0, help="train seed; test uses seed + 2 (default 0)")
+    simulate.add_argument("--solver", choices=list(SOLVERS), default=None, help="ODE solver (default dopri8)")
+    simulate.add_argument("--rtol", type=_positive_float, default=None, help="relative tolerance (default 1e-10)")
+    simulate.add_argument("--atol", type=_positive_float, default=None, help="absolute tolerance (default 1e-12)")
+    simulate.add_argument(
+        "--paper-tolerances", action="store_true", help="the paper's dopri5 at rtol 1e-6 / atol 1e-9 instead of the tight default"
+    )
+    simulate.add_argument("--overwrite", action="store_true", help="replace a different dataset already in --out")
+    simulate.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    return parser
+
+
+def _dataset_config(args: argparse.Namespace):
+    from mdann.data import DatasetConfig
+
+    common = dict(
+        n_train=args.n_train, n_test=args.n_test, t_train=args.t_train, t_test=args.t_test, dt=args.dt, seed=args.seed
+    )
+    config = DatasetConfig.paper_tolerances(**common) if args.paper_tolerances else DatasetConfig(**common)
+    overrides = {
+        name: value for name, value in (("solver", args.solver), ("rtol", args.rtol), ("atol", args.atol)) if value is not None
+    }
+    if overrides:
+        import dataclasses
+
+        config = dataclasses.replace(config, **overrides)
+    return config
+
+
+def _print_summary(metadata: dict[str, Any], out: Path, reused: bool, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps({"directory": str(out), "reused": reused, **{k: metadata[k] for k in ("system", "config", "summary")}}))
+        return
+    system = metadata["system"]
+    config = metadata["config"]
+    parameters = ", ".join(f"{k}={v}" for k, v in system["parameters"].items())
+    state = "reused (same system and protocol already on disk)" if reused else f"generated in {metadata['wall_seconds']:.1f} s"
+    print(f"{system['name']} ({parameters}) -> {out}: {state}")
+    print(
+        f"solver {config['solver']} rtol {config['rtol']:g} atol {config['atol']:g}, dt {config['dt']:g} s, "
+        f"seeds train {metadata['seeds']['train']} / test {metadata['seeds']['test']}"
+    )
+    header = f"{'split':<6}{'trajectories':>13}{'samples':>9}{'max rel. energy drift':>23}{'max |Φ|':>11}{'max |Φ̇|':>11}"
+    print(header)
+    for split, row in metadata["summary"].items():
+        print(
+            f"{split:<6}{row['trajectories']:>13}{row['samples']:>9}{row['max_relative_energy_drift']:>23.2e}"
+            f"{row['max_abs_position_residual']:>11.2e}{row['max_abs_velocity_residual']:>11.2e}"
+        )
+
+
+def command_simulate(args: argparse.Namespace) -> int:
+    from mdann.data import generate_dataset, load_dataset, read_sidecar, save_dataset
+    from mdann.systems import make_system, parse_assignments
+
+    system = make_system(args.system, parse_assignments(args.param))
+    config = _dataset_config(args)
+    out: Path = args.out
+    if (out / "dataset.json").exists():
+        existing = read_sidecar(out)
+        same = existing.get("system") == {"name": system.name, "parameters": system.parameters()} and existing.get(
+            "config"
+        ) == config.to_json()
+        if same:
+            dataset = load_dataset(out)
+            _print_summary(dataset.metadata, out, reused=True, as_json=args.json)
+            return 0
+        if not args.overwrite:
+            raise DatasetError(f"{out} already holds a different dataset; choose another --out or pass --overwrite")
+    if out.exists() and not out.is_dir():
+        raise ConfigurationError(f"--out {out} exists and is not a directory")
+
+    from tqdm import tqdm
+
+    total = config.n_train + config.n_test
+    with tqdm(total=total, desc=f"simulating {system.name}", unit="traj", disable=None, file=sys.stderr) as bar:
+        dataset = generate_dataset(system, config, progress=bar.update)
+    save_dataset(dataset, out)
+    _print_summary(dataset.metadata, out, reused=False, as_json=args.json)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    arguments = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in arguments
+    try:
+        args = build_parser().parse_args(arguments)
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+        handlers = {"simulate": command_simulate}
+        return handlers[args.command](args)
+    except MdannError as error:
+        if debug:
+            raise
+        print(f"mdann: error: {error}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except KeyboardInterrupt:
+        print("mdann: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,350 @@
+"""Ground-truth datasets: generation per the paper protocol, the on-disk format, validation on load.
+
+A dataset directory holds ``train.npz`` and ``test.npz`` (float64 arrays ``t``, ``q``, ``v``,
+``energy``, ``position_residual``, ``velocity_residual``) and ``dataset.json``, the sidecar: system and
+parameters, protocol, seeds, solver, summary, SHA-256 of each array file, versions and precision. The
+sidecar is written last, so a directory with a sidecar is complete; every file is written atomically.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import hashlib
+import json
+import math
+import platform
+import time
+import zipfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mdann import _io
+from mdann.errors import ConfigurationError, DatasetError
+from mdann.mechanics import kinetic_energy, velocity_constraint
+from mdann.simulate import PAPER_ATOL, PAPER_RTOL, SOLVERS, require_float64, simulate
+from mdann.systems import AbstractBenchmarkSystem, make_system
+
+FORMAT = "mdann-dataset"
+FORMAT_VERSION = 1
+SPLITS = ("train", "test")
+ARRAYS = ("t", "q", "v", "energy", "position_residual", "velocity_residual")
+TEST_SEED_OFFSET = 2  # Finzi et al.: train, validation and test seeds are s, s + 1, s + 2
+
+
+@dataclasses.dataclass(frozen=True)
+class DatasetConfig:
+    """The data protocol (SPEC §3). Defaults: 100 train trajectories on [0, 5] s, 100 test on [0, 15] s,
+    output every 0.01 s, ground truth by Dopri8 at rtol 1e-10 / atol 1e-12."""
+
+    n_train: int = 100
+    n_test: int = 100
+    t_train: float = 5.0
+    t_test: float = 15.0
+    dt: float = 0.01
+    seed: int = 0
+    solver: str = "dopri8"
+    rtol: float = 1e-10
+    atol: float = 1e-12
+    max_steps: int = 1_000_000
+
+    def __post_init__(self) -> None:
+        for name in ("n_train", "n_test", "max_steps"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+                raise ConfigurationError(f"{name.replace('_', '-')} must be a positive integer, got {value!r}")
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigurationError(f"seed must be a non-negative integer, got {self.seed!r}")
+        for name in ("t_train", "t_test", "dt", "rtol", "atol"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+                raise ConfigurationError(f"{name.replace('_', '-')} must be positive and finite, got {value!r}")
+        for name in ("t_train", "t_test"):
+            self.samples(getattr(self, name))
+        if self.solver not in SOLVERS:
+            raise ConfigurationError(f"unknown solver {self.solver!r}; choose one of {', '.join(SOLVERS)}")
+
+    @classmethod
+    def paper_tolerances(cls, **overrides: Any) -> DatasetConfig:
+        """The seed paper's solver setting: dopri5 at rtol 1e-6, atol 1e-9."""
+        return cls(**{"solver": "dopri5", "rtol": PAPER_RTOL, "atol": PAPER_ATOL, **overrides})
+
+    def samples(self, t_end: float) -> int:
+        """Number of grid points on ``[0, t_end]`` with step ``dt`` (both ends included)."""
+        steps = round(t_end / self.dt)
+        if steps < 1 or abs(steps * self.dt - t_end) > 1e-9 * max(t_end, 1.0):
+            raise ConfigurationError(f"t-end {t_end:g} must be a positive whole multiple of dt {self.dt:g}")
+        return steps + 1
+
+    def time_grid(self, t_end: float) -> np.ndarray:
+        return np.linspace(0.0, t_end, self.samples(t_end))
+
+    def seeds(self) -> dict[str, int]:
+        return {"train": self.seed, "test": self.seed + TEST_SEED_OFFSET}
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class Trajectories:
+    """One split: ``q``, ``v`` of shape ``(trajectories, samples, bodies, dim)`` on the grid ``t``."""
+
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    energy: np.ndarray
+    position_residual: np.ndarray
+    velocity_residual: np.ndarray
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {name: getattr(self, name) for name in ARRAYS}
+
+
+@dataclasses.dataclass(frozen=True)
+class Dataset:
+    """A validated dataset: the system that produced it, its protocol, both splits and the sidecar."""
+
+    system: AbstractBenchmarkSystem
+    config: DatasetConfig
+    train: Trajectories
+    test: Trajectories
+    metadata: dict[str, Any]
+
+    @property
+    def fingerprint(self) -> str:
+        """SHA-256 over the split files' hashes: identifies the exact arrays (for checkpoints)."""
+        hashes = "".join(self.metadata["splits"][split]["sha256"] for split in SPLITS)
+        return hashlib.sha256(hashes.encode()).hexdigest()
+
+
+# --------------------------------------------------------------------------------------------------
+# Generation
+
+
+def _residuals(system: AbstractBenchmarkSystem, q: np.ndarray, v: np.ndarray):
+    """Position and velocity constraint residuals and energy at every saved state."""
+    flat_q = jnp.asarray(q.reshape((-1,) + q.shape[-2:]))
+    flat_v = jnp.asarray(v.reshape((-1,) + v.shape[-2:]))
+    zero = jnp.zeros((), flat_q.dtype)
+    phi = jax.vmap(lambda q_: system.constraints(q_, zero))(flat_q)
+    phi_dot = jax.vmap(lambda q_, v_: velocity_constraint(system, q_, v_, zero))(flat_q, flat_v)
+    energy = system.energy(flat_q, flat_v)
+    lead = q.shape[:2]
+    return (
+        np.asarray(energy).reshape(lead),
+        np.asarray(phi).reshape(lead + (-1,)),
+        np.asarray(phi_dot).reshape(lead + (-1,)),
+    )
+
+
+def generate_split(
+    system: AbstractBenchmarkSystem,
+    count: int,
+    t_end: float,
+    seed: int,
+    config: DatasetConfig,
+    *,
+    chunk: int = 50,
+    progress: Callable[[int], None] | None = None,
+) -> Trajectories:
+    """Sample ``count`` initial states with ``seed`` and integrate them on ``[0, t_end]``.
+
+    Trajectories are integrated ``chunk`` at a time (the last chunk padded, so one compilation serves
+    all); ``progress(k)`` is called with the number finished after each chunk.
+    """
+    require_float64("ground-truth generation")
+    q0, v0 = system.sample_initial_states(jax.random.PRNGKey(seed), count)
+    ts = config.time_grid(t_end)
+    chunk = max(1, min(chunk, count))
+    qs, vs = [], []
+    for start in range(0, count, chunk):
+        stop = min(start + chunk, count)
+        pad = chunk - (stop - start)
+        q_chunk = jnp.concatenate([q0[start:stop], jnp.repeat(q0[stop - 1 : stop], pad, axis=0)])
+        v_chunk = jnp.concatenate([v0[start:stop], jnp.repeat(v0[stop - 1 : stop], pad, axis=0)])
+        solution = simulate(
+            system, q_chunk, v_chunk, ts, solver=config.solver, rtol=config.rtol, atol=config.atol,
+            max_steps=config.max_steps,
+        )
+        qs.append(np.asarray(solution.q[: stop - start]))
+        vs.append(np.asarray(solution.v[: stop - start]))
+        if progress is not None:
+            progress(stop - start)
+    q, v = np.concatenate(qs), np.concatenate(vs)
+    energy, phi, phi_dot = _residuals(system, q, v)
+    return Trajectories(t=ts, q=q, v=v, energy=energy, position_residual=phi, velocity_residual=phi_dot)
+
+
+def summarize(system: AbstractBenchmarkSystem, split: Trajectories) -> dict[str, float]:
+    """Conservation check of one split.
+
+    ``max_relative_energy_drift`` is ``max_t |E(t) − E(0)|`` over the trajectory's energy scale
+    ``max(|E(0)|, max_t T(t))`` (plain ``|E(0)|`` is meaningless when ``E(0)`` happens to be near 0).
+    """
+    kinetic = np.asarray(
+        jax.vmap(jax.vmap(lambda v_: kinetic_energy(system.mass, v_)))(jnp.asarray(split.v))
+    )
+    drift = np.abs(split.energy - split.energy[:, :1]).max(axis=1)
+    scale = np.maximum(np.abs(split.energy[:, 0]), kinetic.max(axis=1))
+    return {
+        "trajectories": int(split.q.shape[0]),
+        "samples": int(split.q.shape[1]),
+        "max_relative_energy_drift": float((drift / scale).max()),
+        "median_relative_energy_drift": float(np.median(drift / scale)),
+        "max_abs_energy_drift": float(drift.max()),
+        "max_abs_position_residual": float(np.abs(split.position_residual).max(initial=0.0)),
+        "max_abs_velocity_residual": float(np.abs(split.velocity_residual).max(initial=0.0)),
+        "max_speed": float(np.linalg.norm(split.v, axis=-1).max()),
+    }
+
+
+def _versions() -> dict[str, str]:
+    import diffrax
+    import equinox
+
+    import mdann
+
+    return {
+        "mdann": mdann.__version__,
+        "jax": jax.__version__,
+        "jaxlib": jax.lib.__version__ if hasattr(jax.lib, "__version__") else jax.__version__,
+        "equinox": equinox.__version__,
+        "diffrax": diffrax.__version__,
+        "numpy": np.__version__,
+        "python": platform.python_version(),
+    }
+
+
+def generate_dataset(
+    system: AbstractBenchmarkSystem,
+    config: DatasetConfig = DatasetConfig(),
+    *,
+    chunk: int = 50,
+    progress: Callable[[int], None] | None = None,
+) -> Dataset:
+    """Generate both splits of the protocol in ``config`` for ``system`` (float64)."""
+    started = time.perf_counter()
+    seeds = config.seeds()
+    train = generate_split(system, config.n_train, config.t_train, seeds["train"], config, chunk=chunk, progress=progress)
+    test = generate_split(system, config.n_test, config.t_test, seeds["test"], config, chunk=chunk, progress=progress)
+    metadata = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "system": {"name": system.name, "parameters": system.parameters()},
+        "config": config.to_json(),
+        "seeds": seeds,
+        "summary": {"train": summarize(system, train), "test": summarize(system, test)},
+        "precision": "float64",
+        "wall_seconds": time.perf_counter() - started,
+        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "versions": _versions(),
+        "machine": {"platform": platform.platform(), "processor": platform.machine(), "jax_backend": jax.default_backend()},
+    }
+    return Dataset(system=system, config=config, train=train, test=test, metadata=metadata)
+
+
+# --------------------------------------------------------------------------------------------------
+# Files
+
+
+def save_dataset(dataset: Dataset, directory: str | Path) -> Path:
+    """Write the dataset atomically into ``directory`` (array files first, the sidecar last)."""
+    root = Path(directory)
+    root.mkdir(parents=True, exist_ok=True)
+    metadata = json.loads(json.dumps(dataset.metadata))
+    metadata["splits"] = {}
+    for split in SPLITS:
+        trajectories: Trajectories = getattr(dataset, split)
+        payload = _io.npz_bytes(trajectories.arrays())
+        _io.atomic_write_bytes(root / f"{split}.npz", payload)
+        metadata["splits"][split] = {
+            "file": f"{split}.npz",
+            "sha256": _io.sha256_hex(payload),
+            "trajectories": int(trajectories.q.shape[0]),
+            "samples": int(trajectories.q.shape[1]),
+            "bodies": int(trajectories.q.shape[2]),
+            "dim": int(trajectories.q.shape[3]),
+            "constraints": int(trajectories.position_residual.shape[-1]),
+        }
+    _io.atomic_write_json(root / "dataset.json", metadata)
+    return root
+
+
+def read_sidecar(directory: str | Path) -> dict[str, Any]:
+    """The parsed ``dataset.json`` of ``directory``, or a :class:`DatasetError` saying what is wrong."""
+    root = Path(directory)
+    if not root.is_dir():
+        raise DatasetError(f"no dataset directory at {root}")
+    sidecar = root / "dataset.json"
+    if not sidecar.is_file():
+        raise DatasetError(f"{root} is not a dataset: dataset.json is missing (create one with `mdann simulate`)")
+    try:
+        metadata = json.loads(sidecar.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise DatasetError(f"{sidecar} is not valid JSON ({error})") from None
+    if not isinstance(metadata, dict) or metadata.get("format") != FORMAT:
+        raise DatasetError(f"{sidecar} is not an mdann dataset sidecar")
+    if metadata.get("format_version") != FORMAT_VERSION:
+        raise DatasetError(f"{sidecar} has format version {metadata.get('format_version')}, expected {FORMAT_VERSION}")
+    for key in ("system", "config", "splits"):
+        if key not in metadata:
+            raise DatasetError(f"{sidecar} lacks the {key!r} entry")
+    return metadata
+
+
+def _load_split(root: Path, split: str, entry: dict[str, Any], config: DatasetConfig, t_end: float) -> Trajectories:
+    path = root / entry["file"]
+    if not path.is_file():
+        raise DatasetError(f"{path} is missing")
+    if _io.sha256_file(path) != entry["sha256"]:
+        raise DatasetError(f"{path} does not match its sidecar (SHA-256 differs): the file is truncated, corrupt or was replaced")
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            arrays = {name: archive[name] for name in ARRAYS}
+    except (zipfile.BadZipFile, OSError, ValueError, KeyError) as error:
+        raise DatasetError(f"{path} cannot be read as a dataset split ({error})") from None
+    n, samples, bodies, dim, constraints = (
+        entry["trajectories"], entry["samples"], entry["bodies"], entry["dim"], entry["constraints"],
+    )
+    expected = {
+        "t": (samples,),
+        "q": (n, samples, bodies, dim),
+        "v": (n, samples, bodies, dim),
+        "energy": (n, samples),
+        "position_residual": (n, samples, constraints),
+        "velocity_residual": (n, samples, constraints),
+    }
+    for name, shape in expected.items():
+        if arrays[name].shape != shape:
+            raise DatasetError(f"{path}: array {name!r} has shape {arrays[name].shape}, the sidecar says {shape}")
+        if arrays[name].dtype != np.float64:
+            raise DatasetError(f"{path}: array {name!r} is {arrays[name].dtype}, expected float64")
+        if not np.all(np.isfinite(arrays[name])):
+            raise DatasetError(f"{path}: array {name!r} contains NaN or infinity")
+    if n != getattr(config, f"n_{split}") or not np.allclose(arrays["t"], config.time_grid(t_end), rtol=0, atol=1e-12):
+        raise DatasetError(f"{path}: the time grid or trajectory count disagrees with the sidecar's config")
+    return Trajectories(**arrays)
+
+
+def load_dataset(directory: str | Path) -> Dataset:
+    """Read and validate a dataset: sidecar, hashes, shapes, dtypes, finiteness, system parameters."""
+    root = Path(directory)
+    metadata = read_sidecar(root)
+    try:
+        config = DatasetConfig(**metadata["config"])
+        system = make_system(metadata["system"]["name"], metadata["system"]["parameters"])
+    except (TypeError, KeyError, ConfigurationError) as error:
+        raise DatasetError(f"{root / 'dataset.json'} describes an invalid system or config ({error})") from None
+    splits = {}
+    for split in SPLITS:
+        entry = metadata["splits"].get(split)
+        if not isinstance(entry, dict):
+            raise DatasetError(f"{root / 'dataset.json'} lacks the {split!r} split")
+        splits[split] = _load_split(root, split, entry, config, getattr(config, f"t_{split}"))
+    return Dataset(system=system, config=config, train=splits["train"], test=splits["test"], metadata=metadata)

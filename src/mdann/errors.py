@@ -1,0 +1,28 @@
+"""Exceptions that mdann raises for problems a user can fix.
+
+Every error a user may meet derives from :class:`MdannError`; the command-line interface prints such
+errors as one line and exits non-zero. Each class also derives from the matching built-in exception, so
+``except ValueError`` keeps working in user code.
+"""
+
+from __future__ import annotations
+
+
+class MdannError(Exception):
+    """Base class of every error that mdann reports to its user."""
+
+
+class ConfigurationError(MdannError, ValueError):
+    """A parameter, name, shape or option is invalid (unknown system, negative mass, dt <= 0, ...)."""
+
+
+class ConstraintViolationError(MdannError, ValueError):
+    """A state does not satisfy the holonomic constraints (or their time derivative) it must satisfy."""
+
+
+class SimulationError(MdannError, RuntimeError):
+    """The integrator gave up: step budget exhausted, step size collapsed, or the state went non-finite."""
+
+
+class DatasetError(MdannError, ValueError):
+    """A dataset on disk is missing, truncated, corrupt, non-finite or disagrees with its sidecar."""
