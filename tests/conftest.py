@@ -1,5 +1,6 @@
-"""The suite runs in float64, as the CLI does (mdann itself never flips the flag on import)."""
+"""The suite runs in float64 with the persistent compilation cache, as the CLI does
+(mdann itself never changes JAX's settings on import)."""
 
-import jax
+from mdann import runtime
 
-jax.config.update("jax_enable_x64", True)
+runtime.configure()

@@ -152,3 +152,20 @@ def test_energy_accepts_one_state_or_any_batch(pendulum_states):
     np.testing.assert_allclose(system.energy(q, v), by_hand, rtol=1e-14)
     np.testing.assert_allclose(system.energy(q[0], v[0]), by_hand[0], rtol=1e-14)
     assert system.energy(q.reshape(2, 4, 2, 2), v.reshape(2, 4, 2, 2)).shape == (2, 4)
+
+
+@pytest.mark.parametrize("size", [1, 2, 5, 8])
+def test_unrolled_cholesky_matches_lapack(size):
+    factor = jax.random.normal(jax.random.PRNGKey(size), (size, size))
+    matrix = factor @ factor.T + size * jnp.eye(size)
+    rhs = jax.random.normal(jax.random.PRNGKey(100 + size), (size,))
+    np.testing.assert_allclose(mechanics.unrolled_cholesky_solve(matrix, rhs), jnp.linalg.solve(matrix, rhs), rtol=1e-12)
+
+
+def test_schur_complement_paths_agree_above_and_below_the_unroll_limit(pendulum_states):
+    system, q, v = pendulum_states
+    unrolled = jax.vmap(lambda q_, v_: mechanics.accelerations(system, q_, v_, 0.0))(q, v)
+    lapack = jax.vmap(
+        lambda q_, v_: mechanics.accelerations(system, q_, v_, 0.0, kkt=mdann.SchurComplement(unroll_limit=0))
+    )(q, v)
+    np.testing.assert_allclose(unrolled, lapack, rtol=1e-12, atol=1e-12 * jnp.abs(lapack).max())

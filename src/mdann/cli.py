@@ -164,9 +164,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     debug = "--debug" in arguments
     try:
         args = build_parser().parse_args(arguments)
-        import jax
+        from mdann import runtime
 
-        jax.config.update("jax_enable_x64", True)
+        runtime.configure()
         handlers = {"simulate": command_simulate}
         return handlers[args.command](args)
     except MdannError as error:

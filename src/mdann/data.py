@@ -20,13 +20,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from mdann import _io
 from mdann.errors import ConfigurationError, DatasetError
-from mdann.mechanics import kinetic_energy, velocity_constraint
+from mdann.mechanics import choose_kkt_solver, kinetic_energy, velocity_constraint
 from mdann.simulate import PAPER_ATOL, PAPER_RTOL, SOLVERS, require_float64, simulate
 from mdann.systems import AbstractBenchmarkSystem, make_system
 
@@ -127,14 +128,20 @@ class Dataset:
 # Generation
 
 
-def _residuals(system: AbstractBenchmarkSystem, q: np.ndarray, v: np.ndarray):
-    """Position and velocity constraint residuals and energy at every saved state."""
+@eqx.filter_jit
+def _state_checks(system: AbstractBenchmarkSystem, q: jax.Array, v: jax.Array, t: jax.Array):
+    """Energy, ``Φ`` and ``Φ̇`` of a batch of states at time ``t`` each."""
+    phi = jax.vmap(system.constraints)(q, t)
+    phi_dot = jax.vmap(lambda q_, v_, t_: velocity_constraint(system, q_, v_, t_))(q, v, t)
+    return system.energy(q, v), phi, phi_dot
+
+
+def _residuals(system: AbstractBenchmarkSystem, q: np.ndarray, v: np.ndarray, t: np.ndarray):
+    """Energy and position and velocity constraint residuals at every saved state."""
     flat_q = jnp.asarray(q.reshape((-1,) + q.shape[-2:]))
     flat_v = jnp.asarray(v.reshape((-1,) + v.shape[-2:]))
-    zero = jnp.zeros((), flat_q.dtype)
-    phi = jax.vmap(lambda q_: system.constraints(q_, zero))(flat_q)
-    phi_dot = jax.vmap(lambda q_, v_: velocity_constraint(system, q_, v_, zero))(flat_q, flat_v)
-    energy = system.energy(flat_q, flat_v)
+    flat_t = jnp.asarray(np.broadcast_to(t, q.shape[:2]).reshape(-1))
+    energy, phi, phi_dot = _state_checks(system, flat_q, flat_v, flat_t)
     lead = q.shape[:2]
     return (
         np.asarray(energy).reshape(lead),
@@ -150,35 +157,50 @@ def generate_split(
     seed: int,
     config: DatasetConfig,
     *,
+    segment_steps: int | None = None,
     chunk: int = 50,
     progress: Callable[[int], None] | None = None,
 ) -> Trajectories:
     """Sample ``count`` initial states with ``seed`` and integrate them on ``[0, t_end]``.
 
-    Trajectories are integrated ``chunk`` at a time (the last chunk padded, so one compilation serves
-    all); ``progress(k)`` is called with the number finished after each chunk.
+    Trajectories are integrated ``chunk`` at a time (the last chunk padded) and in time segments of
+    ``segment_steps`` output steps, each continuing from the end of the previous one, so that one
+    compiled solve serves every chunk, segment and split (see :func:`generate_dataset`).
+    ``progress(k)`` is called with the number of trajectories finished after each chunk.
     """
     require_float64("ground-truth generation")
+    steps = config.samples(t_end) - 1
+    segment_steps = steps if segment_steps is None else segment_steps
+    if steps % segment_steps:
+        raise ConfigurationError(f"segment of {segment_steps} steps does not divide the {steps} steps of the split")
     q0, v0 = system.sample_initial_states(jax.random.PRNGKey(seed), count)
-    ts = config.time_grid(t_end)
+    segment_grid = np.arange(segment_steps + 1) * config.dt
+    kkt = choose_kkt_solver(system, q0[0], 0.0)
     chunk = max(1, min(chunk, count))
     qs, vs = [], []
     for start in range(0, count, chunk):
         stop = min(start + chunk, count)
         pad = chunk - (stop - start)
-        q_chunk = jnp.concatenate([q0[start:stop], jnp.repeat(q0[stop - 1 : stop], pad, axis=0)])
-        v_chunk = jnp.concatenate([v0[start:stop], jnp.repeat(v0[stop - 1 : stop], pad, axis=0)])
-        solution = simulate(
-            system, q_chunk, v_chunk, ts, solver=config.solver, rtol=config.rtol, atol=config.atol,
-            max_steps=config.max_steps,
-        )
-        qs.append(np.asarray(solution.q[: stop - start]))
-        vs.append(np.asarray(solution.v[: stop - start]))
+        q = jnp.concatenate([q0[start:stop], jnp.repeat(q0[stop - 1 : stop], pad, axis=0)])
+        v = jnp.concatenate([v0[start:stop], jnp.repeat(v0[stop - 1 : stop], pad, axis=0)])
+        pieces_q, pieces_v = [np.asarray(q)[:, None]], [np.asarray(v)[:, None]]
+        for segment in range(steps // segment_steps):
+            solution = simulate(
+                system, q, v, segment * segment_steps * config.dt + segment_grid,
+                solver=config.solver, rtol=config.rtol, atol=config.atol, max_steps=config.max_steps, kkt=kkt,
+                initial_tolerance=1e-8 if segment == 0 else None,
+            )
+            pieces_q.append(np.asarray(solution.q[:, 1:]))
+            pieces_v.append(np.asarray(solution.v[:, 1:]))
+            q, v = solution.q[:, -1], solution.v[:, -1]
+        qs.append(np.concatenate(pieces_q, axis=1)[: stop - start])
+        vs.append(np.concatenate(pieces_v, axis=1)[: stop - start])
         if progress is not None:
             progress(stop - start)
     q, v = np.concatenate(qs), np.concatenate(vs)
-    energy, phi, phi_dot = _residuals(system, q, v)
-    return Trajectories(t=ts, q=q, v=v, energy=energy, position_residual=phi, velocity_residual=phi_dot)
+    grid = config.time_grid(t_end)
+    energy, phi, phi_dot = _residuals(system, q, v, grid)
+    return Trajectories(t=grid, q=q, v=v, energy=energy, position_residual=phi, velocity_residual=phi_dot)
 
 
 def summarize(system: AbstractBenchmarkSystem, split: Trajectories) -> dict[str, float]:
@@ -228,11 +250,18 @@ def generate_dataset(
     chunk: int = 50,
     progress: Callable[[int], None] | None = None,
 ) -> Dataset:
-    """Generate both splits of the protocol in ``config`` for ``system`` (float64)."""
+    """Generate both splits of the protocol in ``config`` for ``system`` (float64).
+
+    Both splits are integrated in segments of the greatest common divisor of their lengths (5 s for
+    the paper's 5 s and 15 s), so one compilation serves both; restarting the adaptive solver at a
+    segment boundary changes the result only at the level of the solver tolerance.
+    """
     started = time.perf_counter()
     seeds = config.seeds()
-    train = generate_split(system, config.n_train, config.t_train, seeds["train"], config, chunk=chunk, progress=progress)
-    test = generate_split(system, config.n_test, config.t_test, seeds["test"], config, chunk=chunk, progress=progress)
+    segment_steps = math.gcd(config.samples(config.t_train) - 1, config.samples(config.t_test) - 1)
+    common = dict(segment_steps=segment_steps, chunk=chunk, progress=progress)
+    train = generate_split(system, config.n_train, config.t_train, seeds["train"], config, **common)
+    test = generate_split(system, config.n_test, config.t_test, seeds["test"], config, **common)
     metadata = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -341,10 +370,17 @@ def load_dataset(directory: str | Path) -> Dataset:
         system = make_system(metadata["system"]["name"], metadata["system"]["parameters"])
     except (TypeError, KeyError, ConfigurationError) as error:
         raise DatasetError(f"{root / 'dataset.json'} describes an invalid system or config ({error})") from None
+    bodies = system.mass.shape[0]
     splits = {}
     for split in SPLITS:
         entry = metadata["splits"].get(split)
         if not isinstance(entry, dict):
             raise DatasetError(f"{root / 'dataset.json'} lacks the {split!r} split")
-        splits[split] = _load_split(root, split, entry, config, getattr(config, f"t_{split}"))
+        trajectories = _load_split(root, split, entry, config, getattr(config, f"t_{split}"))
+        if trajectories.q.shape[2:] != (bodies, system.dim):
+            raise DatasetError(
+                f"{root}: the {split} arrays have bodies and dimension {trajectories.q.shape[2:]}, "
+                f"but the sidecar's system {system.name} has {(bodies, system.dim)}"
+            )
+        splits[split] = trajectories
     return Dataset(system=system, config=config, train=splits["train"], test=splits["test"], metadata=metadata)

@@ -266,15 +266,47 @@ def _schur_parts(mass: Array, jacobian: Array, force: Array, curvature: Array):
     return inv_mass_force, inv_mass_jac_t, schur, rhs
 
 
+def unrolled_cholesky_solve(matrix: Float[Array, "C C"], rhs: Float[Array, " C"]) -> Float[Array, " C"]:
+    """Solve an SPD system by a Cholesky factorization written out entry by entry.
+
+    For the few constraints of a pendulum this is plain elementwise arithmetic, which XLA fuses and
+    vectorizes across a batch; LAPACK's factorization is a separate call per tiny matrix and made a
+    whole batched ground-truth solve 1.9× slower (benchmarks/RESULTS.md). Cost grows as ``C³``, so it
+    is used only up to :attr:`SchurComplement.unroll_limit` rows.
+    """
+    size = matrix.shape[0]
+    factor: list[list[Array]] = [[None] * size for _ in range(size)]  # type: ignore[list-item]
+    for j in range(size):
+        factor[j][j] = jnp.sqrt(matrix[j, j] - sum((factor[j][k] ** 2 for k in range(j)), jnp.zeros((), matrix.dtype)))
+        for i in range(j + 1, size):
+            partial = sum((factor[i][k] * factor[j][k] for k in range(j)), jnp.zeros((), matrix.dtype))
+            factor[i][j] = (matrix[i, j] - partial) / factor[j][j]
+    forward: list[Array] = []
+    for i in range(size):
+        forward.append((rhs[i] - sum((factor[i][k] * forward[k] for k in range(i)), jnp.zeros((), rhs.dtype))) / factor[i][i])
+    solution: list[Array] = [None] * size  # type: ignore[list-item]
+    for i in reversed(range(size)):
+        partial = sum((factor[k][i] * solution[k] for k in range(i + 1, size)), jnp.zeros((), rhs.dtype))
+        solution[i] = (forward[i] - partial) / factor[i][i]
+    return jnp.stack(solution)
+
+
 class SchurComplement(AbstractKKTSolver):
     """Cholesky solve of the Schur complement ``J M⁻¹ Jᵀ`` (Eq. 9 without forming the inverse).
 
     Needs independent constraint rows. Cost ``O(N C² + C³)``, and ``O(N C)`` for diagonal ``M``.
+    Up to ``unroll_limit`` constraints the factorization is unrolled (see
+    :func:`unrolled_cholesky_solve`); above it, LAPACK's.
     """
+
+    unroll_limit: int = eqx.field(static=True, default=8)
 
     def solve(self, mass, jacobian, force, curvature):
         inv_mass_force, inv_mass_jac_t, schur, rhs = _schur_parts(mass, jacobian, force, curvature)
-        multipliers = jsl.cho_solve(jsl.cho_factor(schur), rhs)
+        if schur.shape[0] <= self.unroll_limit:
+            multipliers = unrolled_cholesky_solve(schur, rhs)
+        else:
+            multipliers = jsl.cho_solve(jsl.cho_factor(schur), rhs)
         return inv_mass_force - inv_mass_jac_t @ multipliers, multipliers
 
 
@@ -354,10 +386,14 @@ def constraint_rank(jacobian: ArrayLike, rtol: float = 1e-10) -> int:
     return int(np.sum(singular_values > rtol * singular_values.max())) if singular_values.max() > 0 else 0
 
 
+_compiled_jacobian = eqx.filter_jit(constraint_jacobian)
+
+
 def choose_kkt_solver(system: AbstractMechanicalSystem, q: Positions, t: ArrayLike = 0.0) -> AbstractKKTSolver:
     """The Schur complement for independent constraints; an independent subset when ``Φ_q(q, t)`` is
     rank-deficient. Needs concrete (non-traced) values."""
-    jac = constraint_jacobian(system, jnp.asarray(q), t)
+    q = jnp.asarray(q)
+    jac = _compiled_jacobian(system, q, _time(t, q))
     if jac.shape[0] == 0 or constraint_rank(jac) == jac.shape[0]:
         return SchurComplement()
     return IndependentRows(select_independent_rows(jac))
@@ -476,6 +512,14 @@ def project_to_constraints(
     return q_new, v - correction.reshape(v.shape), converged
 
 
+@eqx.filter_jit
+def _manifold_residuals(system: AbstractMechanicalSystem, q: Array, v: Array, t: Array) -> tuple[Array, Array]:
+    """``Φ`` and ``Φ̇`` of a batch of states, in one compiled call."""
+    phi = jax.vmap(lambda q_: system.constraints(q_, t))(q)
+    phi_dot = jax.vmap(lambda q_, v_: velocity_constraint(system, q_, v_, t))(q, v)
+    return phi, phi_dot
+
+
 def check_consistent_state(
     system: AbstractMechanicalSystem,
     q: Array,
@@ -491,13 +535,11 @@ def check_consistent_state(
     """
     batch_q = jnp.asarray(q).reshape((-1,) + jnp.shape(q)[-2:])
     batch_v = jnp.asarray(v).reshape((-1,) + jnp.shape(v)[-2:])
-    t = _time(t, batch_q)
-    phi = jax.vmap(lambda q_: system.constraints(q_, t))(batch_q)
+    phi, phi_dot = _manifold_residuals(system, batch_q, batch_v, _time(t, batch_q))
     if phi.shape[-1] == 0:
         return
-    phi_dot = jax.vmap(lambda q_, v_: velocity_constraint(system, q_, v_, t))(batch_q, batch_v)
     for label, values in (("position", phi), ("velocity", phi_dot)):
-        worst = np.asarray(jnp.max(jnp.abs(values), axis=-1))
+        worst = np.abs(np.asarray(values)).max(axis=-1)
         bad = np.flatnonzero(~(worst <= tolerance))
         if bad.size:
             index = int(bad[0])

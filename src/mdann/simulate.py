@@ -166,8 +166,9 @@ def _validate_states(system: AbstractMechanicalSystem, q0: Array, v0: Array) -> 
 
 
 def _raise_on_failure(result, ys, ts: Array, max_steps: int) -> None:
-    failed = np.asarray(result != diffrax.RESULTS.successful).reshape(-1)
-    finite = np.asarray(jnp.all(jnp.isfinite(ys[0]), axis=(-2, -1)) & jnp.all(jnp.isfinite(ys[1]), axis=(-2, -1)))
+    failed = ~np.asarray(result == diffrax.RESULTS.successful).reshape(-1)
+    q, v = np.asarray(ys[0]), np.asarray(ys[1])
+    finite = np.isfinite(q).all(axis=(-2, -1)) & np.isfinite(v).all(axis=(-2, -1))
     bad = np.flatnonzero(failed | ~finite.all(axis=-1))
     if bad.size == 0:
         return
@@ -199,7 +200,7 @@ def simulate(
     dt0: float | None = None,
     kkt: AbstractKKTSolver | str = "auto",
     stabilization: Baumgarte | None = None,
-    initial_tolerance: float = 1e-8,
+    initial_tolerance: float | None = 1e-8,
 ) -> Solution:
     """Integrate the constrained equations of motion from ``(q0, v0)`` and save on the grid ``ts``.
 
@@ -207,7 +208,8 @@ def simulate(
         system: any mechanical system (``MechanicalSystem``, ``mdann.systems.DoublePendulum(...)``, ...).
         q0, v0: initial positions and velocities, ``(bodies, dim)`` or a batch ``(B, bodies, dim)``;
             they must satisfy ``Φ = 0`` and ``Φ̇ = 0`` to ``initial_tolerance`` (mdann refuses, it does
-            not project silently: use :func:`mdann.project_to_constraints`).
+            not project silently: use :func:`mdann.project_to_constraints`); ``None`` skips the check
+            (to continue from the end of an earlier solve, which has drifted at solver tolerance).
         ts: strictly increasing output times; integration runs from ``ts[0]`` to ``ts[-1]``.
         solver: a Diffrax solver or a name from :data:`SOLVERS`; default 8th-order Dormand–Prince.
         rtol, atol: tolerances of the PID step-size controller (ignored by fixed-step solvers, which
@@ -232,7 +234,7 @@ def simulate(
     q_batch = q0 if batched else q0[None]
     v_batch = v0 if batched else v0[None]
     concrete = is_concrete(system, q_batch, v_batch, grid)
-    if concrete:
+    if concrete and initial_tolerance is not None:
         check_consistent_state(system, q_batch, v_batch, grid[0], tolerance=initial_tolerance)
     if isinstance(kkt, str):
         if kkt != "auto":

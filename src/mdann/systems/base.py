@@ -53,6 +53,11 @@ class AbstractBenchmarkSystem(AbstractMechanicalSystem):
 
     name: ClassVar[str]
 
+    @property
+    @abc.abstractmethod
+    def dim(self) -> int:
+        """Spatial dimension of each body (the last axis of ``q``)."""
+
     @abc.abstractmethod
     def parameters(self) -> dict[str, Any]:
         """The constructor arguments that rebuild this system (recorded in dataset sidecars)."""

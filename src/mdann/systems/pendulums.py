@@ -44,6 +44,10 @@ class ChainPendulum(AbstractBenchmarkSystem):
         self.lengths = lengths_array
         self.g = finite_scalar("g", g)
 
+    @property
+    def dim(self) -> int:
+        return 2
+
     def parameters(self) -> dict[str, Any]:
         return {"masses": np.asarray(self.mass).tolist(), "lengths": np.asarray(self.lengths).tolist(), "g": float(self.g)}
 

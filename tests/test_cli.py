@@ -1,0 +1,88 @@
+"""`mdann simulate` end to end, and its one-line errors for bad input."""
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mdann.cli import main
+from mdann.data import load_dataset
+
+SMALL = ["--n-train", "2", "--n-test", "2", "--t-train", "0.1", "--t-test", "0.2"]
+
+
+def run(capsys, *arguments):
+    code = main(list(arguments))
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def test_simulate_writes_a_dataset_and_prints_its_summary(tmp_path, capsys):
+    out = tmp_path / "dp"
+    code, stdout, _ = run(capsys, "simulate", "double-pendulum", "--out", str(out), "--param", "m2=200", *SMALL)
+    assert code == 0
+    assert "double-pendulum (m1=1.0, m2=200.0" in stdout and "max rel. energy drift" in stdout
+    assert load_dataset(out).system.parameters()["m2"] == 200.0
+
+    code, stdout, _ = run(capsys, "simulate", "double-pendulum", "--out", str(out), "--param", "m2=200", *SMALL, "--json")
+    summary = json.loads(stdout)
+    assert code == 0 and summary["reused"] is True
+    assert summary["summary"]["train"]["trajectories"] == 2
+
+    code, _, stderr = run(capsys, "simulate", "double-pendulum", "--out", str(out), "--param", "m2=300", *SMALL)
+    assert code == 2 and "already holds a different dataset" in stderr
+    code, stdout, _ = run(capsys, "simulate", "double-pendulum", "--out", str(out), "--param", "m2=300", *SMALL, "--overwrite")
+    assert code == 0 and load_dataset(out).system.parameters()["m2"] == 300.0
+
+
+def test_paper_tolerances_are_recorded(tmp_path, capsys):
+    out = tmp_path / "cp"
+    code, stdout, _ = run(capsys, "simulate", "coupled-pendulum", "--out", str(out), "--paper-tolerances", *SMALL, "--json")
+    config = json.loads(stdout)["config"]
+    assert code == 0 and (config["solver"], config["rtol"], config["atol"]) == ("dopri5", 1e-6, 1e-9)
+
+
+@pytest.mark.parametrize(
+    "arguments, message",
+    [
+        (["simulate", "pendulum9", "--out", "x"], "unknown system 'pendulum9'"),
+        (["simulate", "double-pendulum", "--out", "x", "--param", "m9=1"], "unknown parameter 'm9'"),
+        (["simulate", "double-pendulum", "--out", "x", "--param", "m2"], "malformed parameter"),
+        (["simulate", "double-pendulum", "--out", "x", "--param", "m2=heavy"], "is not a number"),
+        (["simulate", "double-pendulum", "--out", "x", "--param", "m1=-1"], "masses must be positive"),
+        (["simulate", "double-pendulum", "--out", "x", "--param", "l1=0"], "lengths must be positive"),
+        (["simulate", "double-pendulum", "--out", "x", "--dt", "0"], "--dt: must be positive"),
+        (["simulate", "double-pendulum", "--out", "x", "--dt", "-0.01"], "--dt: must be positive"),
+        (["simulate", "double-pendulum", "--out", "x", "--t-test", "0"], "--t-test: must be positive"),
+        (["simulate", "double-pendulum", "--out", "x", "--n-train", "0"], "--n-train: must be positive"),
+        (["simulate", "double-pendulum", "--out", "x", "--dt", "0.03"], "whole multiple of dt"),
+        (["simulate", "double-pendulum"], "--out"),
+        (["integrate"], "invalid choice"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, monkeypatch, arguments, message):
+    monkeypatch.chdir(tmp_path)
+    code, stdout, stderr = run(capsys, *arguments)
+    assert code == 2 and stdout == ""
+    assert stderr.startswith("mdann: error: ") and message in stderr and stderr.count("\n") == 1
+    assert not (tmp_path / "x").exists()
+
+
+def test_corrupt_dataset_in_out_is_reported(tmp_path, capsys):
+    out = tmp_path / "broken"
+    out.mkdir()
+    (out / "dataset.json").write_text("{")
+    code, _, stderr = run(capsys, "simulate", "double-pendulum", "--out", str(out), *SMALL)
+    assert code == 2 and "not valid JSON" in stderr
+
+
+def test_installed_entry_point_prints_no_traceback(tmp_path):
+    executable = Path(sys.executable).with_name("mdann")
+    command = [str(executable)] if executable.exists() else [shutil.which("mdann") or "mdann"]
+    result = subprocess.run(command + ["simulate", "nope", "--out", str(tmp_path / "x")], capture_output=True, text=True)
+    assert result.returncode == 2
+    assert result.stderr.strip() == "mdann: error: unknown system 'nope'; known systems: chain-pendulum, coupled-pendulum, double-pendulum"
+    assert "Traceback" not in result.stderr

@@ -1,0 +1,153 @@
+"""Datasets: the protocol's shapes, a faithful round trip, and loud failure on damaged files."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+import mdann
+from mdann import _io
+from mdann.data import DatasetConfig, generate_dataset, load_dataset, save_dataset
+from mdann.systems import DoublePendulum
+
+SMALL = DatasetConfig(n_train=3, n_test=2, t_train=0.2, t_test=0.5, dt=0.01)
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory):
+    directory = tmp_path_factory.mktemp("dataset")
+    dataset = generate_dataset(DoublePendulum(m1=1.0, m2=100.0), SMALL)
+    save_dataset(dataset, directory)
+    return dataset, directory
+
+
+def test_protocol_shapes_and_seeds(saved):
+    dataset, _ = saved
+    assert dataset.train.q.shape == (3, 21, 2, 2) and dataset.test.q.shape == (2, 51, 2, 2)
+    assert dataset.train.position_residual.shape == (3, 21, 2)
+    np.testing.assert_allclose(dataset.test.t, np.linspace(0.0, 0.5, 51))
+    assert dataset.metadata["seeds"] == {"train": 0, "test": 2}
+    assert not np.allclose(dataset.train.q[0, 0], dataset.test.q[0, 0])
+    summary = dataset.metadata["summary"]["test"]
+    assert summary["max_abs_position_residual"] < 1e-9 and summary["max_relative_energy_drift"] < 1e-9
+
+
+def test_default_protocol_is_the_paper_protocol():
+    config = DatasetConfig()
+    assert (config.n_train, config.n_test, config.samples(config.t_train), config.samples(config.t_test)) == (100, 100, 501, 1501)
+    assert (config.solver, config.rtol, config.atol) == ("dopri8", 1e-10, 1e-12)
+    paper = DatasetConfig.paper_tolerances()
+    assert (paper.solver, paper.rtol, paper.atol) == ("dopri5", 1e-6, 1e-9)
+
+
+def test_round_trip_is_exact_and_fingerprinted(saved):
+    dataset, directory = saved
+    loaded = load_dataset(directory)
+    for split in ("train", "test"):
+        for name, array in getattr(dataset, split).arrays().items():
+            np.testing.assert_array_equal(getattr(loaded, split).arrays()[name], array)
+    assert loaded.system.parameters() == dataset.system.parameters()
+    assert loaded.config == SMALL
+    assert loaded.fingerprint == load_dataset(directory).fingerprint
+    sidecar = json.loads((directory / "dataset.json").read_text())
+    assert {"system", "config", "seeds", "summary", "splits", "versions", "precision"} <= set(sidecar)
+    assert sidecar["precision"] == "float64" and sidecar["versions"]["jax"]
+
+
+def test_stored_energy_and_residuals_agree_with_the_system(saved):
+    dataset, _ = saved
+    energy = np.asarray(dataset.system.energy(dataset.test.q, dataset.test.v))
+    np.testing.assert_allclose(dataset.test.energy, energy, rtol=1e-13)
+    radius = np.sum(dataset.test.q[:, :, 0] ** 2, axis=-1) - 1.0
+    np.testing.assert_allclose(dataset.test.position_residual[:, :, 0], radius, atol=1e-15)
+
+
+def copy_dataset(source, target):
+    target.mkdir()
+    for name in ("train.npz", "test.npz", "dataset.json"):
+        (target / name).write_bytes((source / name).read_bytes())
+    return target
+
+
+def test_damaged_datasets_are_refused(saved, tmp_path):
+    _, directory = saved
+    with pytest.raises(mdann.DatasetError, match="no dataset directory"):
+        load_dataset(tmp_path / "absent")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(mdann.DatasetError, match="dataset.json is missing"):
+        load_dataset(empty)
+
+    truncated = copy_dataset(directory, tmp_path / "truncated")
+    data = (truncated / "test.npz").read_bytes()
+    (truncated / "test.npz").write_bytes(data[: len(data) // 2])
+    with pytest.raises(mdann.DatasetError, match="test.npz does not match its sidecar"):
+        load_dataset(truncated)
+
+    garbled = copy_dataset(directory, tmp_path / "garbled")
+    (garbled / "dataset.json").write_text("{not json")
+    with pytest.raises(mdann.DatasetError, match="not valid JSON"):
+        load_dataset(garbled)
+
+    other = copy_dataset(directory, tmp_path / "other")
+    (other / "dataset.json").write_text(json.dumps({"hello": 1}))
+    with pytest.raises(mdann.DatasetError, match="not an mdann dataset"):
+        load_dataset(other)
+
+
+def rewrite_split(directory, split, **changes):
+    """Replace arrays of a split and re-hash it, so only the content check can catch the change."""
+    with np.load(directory / f"{split}.npz") as archive:
+        arrays = {name: archive[name] for name in archive.files}
+    arrays.update(changes)
+    payload = _io.npz_bytes(arrays)
+    (directory / f"{split}.npz").write_bytes(payload)
+    sidecar = json.loads((directory / "dataset.json").read_text())
+    sidecar["splits"][split]["sha256"] = _io.sha256_hex(payload)
+    (directory / "dataset.json").write_text(json.dumps(sidecar))
+
+
+def test_non_finite_values_and_sidecar_disagreement_are_refused(saved, tmp_path):
+    dataset, directory = saved
+    with_nan = copy_dataset(directory, tmp_path / "nan")
+    q = dataset.train.q.copy()
+    q[1, 5, 0, 0] = np.nan
+    rewrite_split(with_nan, "train", q=q)
+    with pytest.raises(mdann.DatasetError, match="'q' contains NaN"):
+        load_dataset(with_nan)
+
+    reshaped = copy_dataset(directory, tmp_path / "reshaped")
+    rewrite_split(reshaped, "train", v=dataset.train.v[:2])
+    with pytest.raises(mdann.DatasetError, match="'v' has shape"):
+        load_dataset(reshaped)
+
+    miscounted = copy_dataset(directory, tmp_path / "miscounted")
+    sidecar = json.loads((miscounted / "dataset.json").read_text())
+    sidecar["config"]["n_train"] = 4
+    (miscounted / "dataset.json").write_text(json.dumps(sidecar))
+    with pytest.raises(mdann.DatasetError, match="disagrees with the sidecar"):
+        load_dataset(miscounted)
+
+    wrong_system = copy_dataset(directory, tmp_path / "wrong-system")
+    sidecar = json.loads((wrong_system / "dataset.json").read_text())
+    sidecar["system"] = {"name": "coupled-pendulum", "parameters": {}}
+    (wrong_system / "dataset.json").write_text(json.dumps(sidecar))
+    with pytest.raises(mdann.DatasetError, match="bodies and dimension"):
+        load_dataset(wrong_system)
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"dt": 0.0}, "dt must be positive"),
+        ({"dt": 0.03}, "whole multiple of dt"),
+        ({"t_test": -1.0}, "t-test must be positive"),
+        ({"n_train": 0}, "n-train must be a positive integer"),
+        ({"solver": "rk45"}, "unknown solver"),
+        ({"seed": -3}, "seed must be a non-negative"),
+    ],
+)
+def test_protocol_validation(change, message):
+    with pytest.raises(mdann.ConfigurationError, match=message):
+        dataclasses.replace(DatasetConfig(), **change)
