@@ -45,7 +45,7 @@ def test_coupled_pendulum_frequencies_match_spec():
 
 @pytest.mark.parametrize(
     "system",
-    [DoublePendulum(m1=1.0, m2=400.0), CoupledPendulum(), CoupledPendulum(planar=True), ChainPendulum((1.0, 2.0, 0.5))],
+    [DoublePendulum(m1=1.0, m2=400.0), CoupledPendulum(), CoupledPendulum(planar=True), ChainPendulum(3, masses=(1.0, 2.0, 0.5))],
     ids=["double", "coupled-3d", "coupled-planar", "chain-3"],
 )
 def test_samplers_give_consistent_distinct_deterministic_states(system):
@@ -73,6 +73,10 @@ def test_registry_builds_parses_and_rejects():
     coupled = make_system("coupled-pendulum", {"masses": "1,1,1", "planar": "true", "k": "5"})
     assert coupled.planar and coupled.parameters()["masses"] == [1.0, 1.0, 1.0]
     assert make_system("coupled-pendulum", coupled.parameters()).parameters() == coupled.parameters()
+    chain = make_system("chain-pendulum", {"links": "4", "lengths": "1,0.5,0.5,1"})
+    assert chain.mass.shape == (4,) and chain.parameters()["lengths"] == [1.0, 0.5, 0.5, 1.0]
+    with pytest.raises(mdann.ConfigurationError, match="lengths must be 4"):
+        make_system("chain-pendulum", {"links": "4", "lengths": "1,1"})
     with pytest.raises(mdann.ConfigurationError, match="unknown system 'triple'.*double-pendulum"):
         make_system("triple")
     with pytest.raises(mdann.ConfigurationError, match="unknown parameter 'mass'"):

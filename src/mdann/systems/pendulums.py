@@ -24,9 +24,9 @@ GRAVITY = 9.81
 
 
 class ChainPendulum(AbstractBenchmarkSystem):
-    """A planar chain: bob 1 on a rod to the origin, bob ``i`` on a rod to bob ``i − 1``.
+    """A planar chain of ``links`` bobs: bob 1 on a rod to the origin, bob ``i`` on a rod to bob ``i − 1``.
 
-    Masses and lengths are listed from the pivot outwards. Potential ``g Σ m_i y_i``; constraints
+    Masses and lengths (default 1 each) are listed from the pivot outwards. Potential ``g Σ m_i y_i``; constraints
     ``|x_1|² − ℓ_1²`` and ``|x_i − x_{i−1}|² − ℓ_i²``.
     """
 
@@ -35,13 +35,17 @@ class ChainPendulum(AbstractBenchmarkSystem):
     g: Array
     name: ClassVar[str] = "chain-pendulum"
 
-    def __init__(self, masses: Sequence[float] = (1.0, 1.0, 1.0), lengths: Sequence[float] | None = None, g: float = GRAVITY):
-        masses_array = positive_vector("masses", masses)
-        lengths_array = (
-            np.ones(masses_array.shape) if lengths is None else positive_vector("lengths", lengths, masses_array.size)
-        )
-        self.mass = masses_array
-        self.lengths = lengths_array
+    def __init__(
+        self,
+        links: int = 3,
+        masses: Sequence[float] | None = None,
+        lengths: Sequence[float] | None = None,
+        g: float = GRAVITY,
+    ):
+        if isinstance(links, bool) or not isinstance(links, (int, np.integer)) or links < 1:
+            raise ConfigurationError(f"links must be a positive integer, got {links!r}")
+        self.mass = np.ones(links) if masses is None else positive_vector("masses", masses, int(links))
+        self.lengths = np.ones(links) if lengths is None else positive_vector("lengths", lengths, int(links))
         self.g = finite_scalar("g", g)
 
     @property
@@ -49,7 +53,12 @@ class ChainPendulum(AbstractBenchmarkSystem):
         return 2
 
     def parameters(self) -> dict[str, Any]:
-        return {"masses": np.asarray(self.mass).tolist(), "lengths": np.asarray(self.lengths).tolist(), "g": float(self.g)}
+        return {
+            "links": int(self.mass.shape[0]),
+            "masses": np.asarray(self.mass).tolist(),
+            "lengths": np.asarray(self.lengths).tolist(),
+            "g": float(self.g),
+        }
 
     def potential(self, q: Float[Array, "bodies 2"]) -> Float[Array, ""]:
         return self.g * jnp.sum(self.mass * q[:, -1])
@@ -82,7 +91,7 @@ class DoublePendulum(ChainPendulum):
     name: ClassVar[str] = "double-pendulum"
 
     def __init__(self, m1: float = 1.0, m2: float = 100.0, l1: float = 1.0, l2: float = 1.0, g: float = GRAVITY):
-        super().__init__(masses=(m1, m2), lengths=(l1, l2), g=g)
+        super().__init__(links=2, masses=(m1, m2), lengths=(l1, l2), g=g)
 
     def parameters(self) -> dict[str, Any]:
         m1, m2 = np.asarray(self.mass).tolist()
