@@ -50,7 +50,7 @@ def test_paper_tolerances_are_recorded(tmp_path, capsys):
     [
         (["simulate", "pendulum9", "--out", "x"], "unknown system 'pendulum9'"),
         (["simulate", "double-pendulum", "--out", "x", "--param", "m9=1"], "unknown parameter 'm9'"),
-        (["simulate", "double-pendulum", "--out", "x", "--param", "m2"], "malformed parameter"),
+        (["simulate", "double-pendulum", "--out", "x", "--param", "m2"], "malformed --param"),
         (["simulate", "double-pendulum", "--out", "x", "--param", "m2=heavy"], "is not a number"),
         (["simulate", "double-pendulum", "--out", "x", "--param", "m1=-1"], "masses must be positive"),
         (["simulate", "double-pendulum", "--out", "x", "--param", "l1=0"], "lengths must be positive"),

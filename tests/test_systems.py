@@ -91,6 +91,6 @@ def test_registry_builds_parses_and_rejects():
         make_system("double-pendulum", {"m1": "nan"})
     with pytest.raises(mdann.ConfigurationError, match="true/false"):
         make_system("coupled-pendulum", {"planar": "maybe"})
-    with pytest.raises(mdann.ConfigurationError, match="malformed parameter 'm2'"):
+    with pytest.raises(mdann.ConfigurationError, match="malformed --param 'm2'"):
         parse_assignments(["m2"])
     assert parse_assignments(["m2=200", " k = 5 "]) == {"m2": "200", "k": "5"}
