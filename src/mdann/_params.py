@@ -26,7 +26,7 @@ def parse_assignments(assignments: list[str] | None, flag: str = "--param") -> d
 def defaults(constructor: Callable[..., Any]) -> dict[str, Any]:
     """Keyword parameters of ``constructor`` (a class or function) with their defaults."""
     target = constructor.__init__ if inspect.isclass(constructor) else constructor
-    skip = {"self", "key", "system", "normalization", "dtype"}
+    skip = {"self", "key", "system", "dim", "normalization", "dtype"}
     return {
         name: p.default
         for name, p in inspect.signature(target).parameters.items()

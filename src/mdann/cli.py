@@ -86,6 +86,42 @@ def build_parser() -> argparse.ArgumentParser:
     )
     simulate.add_argument("--overwrite", action="store_true", help="replace a different dataset already in --out")
     simulate.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+
+    from mdann.models import MODELS
+
+    train = commands.add_parser(
+        "train",
+        help="train a model on a dataset's training split",
+        description="Train MODEL on the windows of DIR's training trajectories; checkpoints and history go to RUN.",
+    )
+    train.add_argument("model", metavar="MODEL", help=f"one of: {', '.join(MODELS)}")
+    train.add_argument("--data", required=True, type=Path, help="dataset directory (from `mdann simulate`)")
+    train.add_argument("--out", required=True, type=Path, help="run directory")
+    train.add_argument("--steps", type=_positive_int, default=8000, help="optimizer steps (default 8000)")
+    train.add_argument("--batch", type=_positive_int, default=200, help="windows per step (default 200)")
+    train.add_argument("--seed", type=_non_negative_int, default=0, help="model seed (default 0)")
+    train.add_argument("--lr", type=_positive_float, default=3e-3, help="peak learning rate (default 3e-3)")
+    train.add_argument("--weight-decay", type=float, default=1e-4, help="AdamW weight decay (default 1e-4)")
+    train.add_argument("--optimizer", choices=["adamw", "adam"], default="adamw")
+    train.add_argument("--clip", type=float, default=1.0, help="gradient global-norm clip, 0 for none (default 1)")
+    train.add_argument("--window", type=_positive_int, default=5, help="samples per training window (default 5)")
+    train.add_argument("--loss-scale", choices=["std", "none"], default="std", help="divide q and v by their std (default) or not")
+    train.add_argument("--dtype", choices=["float32", "float64"], default="float32")
+    train.add_argument("--integrator", choices=["auto", "rk4", "dopri5"], default="auto", help="training integrator (default: by floor)")
+    train.add_argument("--substeps", type=_positive_int, default=1, help="RK4 substeps per sample interval with --integrator rk4")
+    train.add_argument("--option", action="append", metavar="NAME=VALUE", help="model option, e.g. width=128 (repeatable)")
+    train.add_argument("--checkpoint-every", type=_positive_int, default=500)
+    train.add_argument("--log-every", type=_positive_int, default=10)
+    train.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+
+    evaluate = commands.add_parser(
+        "evaluate",
+        help="roll a trained model out on a dataset's test split and score it",
+        description="Evaluate the run RUN on DIR's test trajectories (dopri5, float64).",
+    )
+    evaluate.add_argument("run", metavar="RUN", type=Path, help="run directory (from `mdann train`)")
+    evaluate.add_argument("--data", required=True, type=Path, help="dataset directory")
+    evaluate.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     return parser
 
 
@@ -159,6 +195,71 @@ def command_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def command_train(args: argparse.Namespace) -> int:
+    from mdann import _params
+    from mdann.data import load_dataset
+    from mdann.models import model_options
+    from mdann.train import TrainConfig, train
+
+    model_options(args.model)  # unknown model names fail before the dataset is read
+    dataset = load_dataset(args.data)
+    config = TrainConfig(
+        model=args.model,
+        options=_params.parse_assignments(args.option, "--option"),
+        steps=args.steps,
+        batch=args.batch,
+        lr=args.lr,
+        weight_decay=args.weight_decay,
+        optimizer=args.optimizer,
+        clip=args.clip,
+        window=args.window,
+        loss_scale=args.loss_scale,
+        dtype=args.dtype,
+        integrator=args.integrator,
+        substeps=args.substeps,
+        seed=args.seed,
+        checkpoint_every=args.checkpoint_every,
+        log_every=args.log_every,
+    )
+    report = lambda line: print(line, file=sys.stderr)  # noqa: E731
+    result = train(dataset, config, args.out, resume=args.resume, report=report)
+    summary = result.summary
+    print(
+        f"{config.model} on {dataset.system.name}: final loss {summary['final_loss']:.3e} after {config.steps} steps "
+        f"({summary['seconds_per_step'] * 1e3:.0f} ms/step) -> {args.out}"
+    )
+    return 0
+
+
+def command_evaluate(args: argparse.Namespace) -> int:
+    from mdann import _io
+    from mdann.data import load_dataset
+    from mdann.metrics import evaluate
+    from mdann.train import load_run
+
+    dataset = load_dataset(args.data)
+    model, header = load_run(args.run, dataset)
+    metrics, curves = evaluate(model, dataset, model_name=header["config"]["model"])
+    metrics["run"] = str(args.run)
+    metrics["trained_steps"] = header["step"]
+    _io.atomic_write_json(args.run / "metrics.json", metrics)
+    _io.atomic_write_bytes(args.run / "curves.npz", _io.npz_bytes(curves))
+    if args.json:
+        printable = {k: v for k, v in metrics.items() if k != "per_trajectory"}
+        print(json.dumps(printable))
+        return 0
+    print(f"{metrics['model']} on {metrics['system']} ({metrics['n_trajectories']} test trajectories, {metrics['integrator']})")
+    print(f"{'metric':<28}{'full horizon':>28}{'first 5 s':>28}")
+    for label, full, short in (("MSE_q (m²)", "mse_q", "mse_q_5s"), ("MSE_E (J²)", "mse_e", "mse_e_5s")):
+        print(
+            f"{label:<28}{metrics[full]['mean']:>15.3e} ± {metrics[full]['std']:<10.2e}"
+            f"{metrics[short]['mean']:>15.3e} ± {metrics[short]['std']:<10.2e}"
+        )
+    print(f"max constraint violation    {metrics['max_constraint_violation']:.3e}")
+    print(f"rollouts: {metrics['fallback_rollouts']} fell back to RK4, {metrics['failed_rollouts']} failed")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     arguments = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in arguments
@@ -167,7 +268,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from mdann import runtime
 
         runtime.configure()
-        handlers = {"simulate": command_simulate}
+        handlers = {"simulate": command_simulate, "train": command_train, "evaluate": command_evaluate}
         return handlers[args.command](args)
     except MdannError as error:
         if debug:

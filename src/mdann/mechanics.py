@@ -162,7 +162,8 @@ class MechanicalSystem(AbstractMechanicalSystem):
     ):
         if is_concrete(mass):
             validate_mass(mass)
-            mass = np.asarray(mass, dtype=np.float64)  # exact whatever JAX's precision mode is now
+            if not isinstance(mass, jax.Array):
+                mass = np.asarray(mass, dtype=np.float64)  # exact whatever JAX's precision mode is now
         if not callable(potential):
             raise ConfigurationError("potential must be a callable q -> scalar")
         for name, fn in (("constraints", constraints), ("force", force)):
@@ -182,9 +183,8 @@ class MechanicalSystem(AbstractMechanicalSystem):
         return jnp.atleast_1d(self.constraints_fn(q, t))
 
     def force(self, q: Positions, v: Velocities, t: Scalar) -> Float[Array, "bodies dim"] | None:
-        if self.force_fn is None:
-            return None
-        return jnp.asarray(self.force_fn(q, v, t)).reshape(q.shape)
+        force = None if self.force_fn is None else self.force_fn(q, v, t)
+        return None if force is None else jnp.asarray(force).reshape(q.shape)
 
 
 def total_energy(system: AbstractMechanicalSystem, q: Array, v: Array) -> Array:

@@ -1,0 +1,137 @@
+"""Evaluation (SPEC §6): roll every test trajectory out from its true initial state and score it.
+
+Primary metrics per trajectory ``j`` over ``t_1..t_K`` (``t = 0`` excluded):
+``MSE_q^j = mean_k mean_entries |x̂ − x|²`` and ``MSE_E^j = mean_k (E(x̂, v̂) − E(x, v))²`` with the
+*true* energy function on both; tables report mean ± std over trajectories, over the full horizon and
+over the first 5 s. Rollouts use dopri5 (rtol 1e-6, atol 1e-9) in float64; one that fails falls back
+to RK4 at Δt/4 and is flagged; one that fails both is counted as failed and scores ``inf``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mdann.data import Dataset, Trajectories
+from mdann.mechanics import AbstractMechanicalSystem
+from mdann.models import ConstrainedLagrangian, cast_floating
+from mdann.rollout import Integrator, rollout_batch
+from mdann.simulate import require_float64
+
+EVALUATION_INTEGRATOR = Integrator("dopri5", rtol=1e-6, atol=1e-9, max_steps=100_000)
+FALLBACK_INTEGRATOR = Integrator("rk4", substeps=4)
+SHORT_HORIZON = 5.0
+RELATIVE_ERROR_FLOOR = 1e-7
+
+
+@eqx.filter_jit
+def _rollouts(model, q0, v0, ts, integrator: Integrator):
+    return rollout_batch(model, q0, v0, ts, integrator)
+
+
+def predict(model: Any, q0: np.ndarray, v0: np.ndarray, ts: np.ndarray, *, chunk: int = 25):
+    """Float64 rollouts of ``model`` from each initial state; returns ``(q, v, status)`` where status
+    is 0 (dopri5), 1 (RK4 fallback) or 2 (failed: non-finite)."""
+    require_float64("evaluation")
+    model = cast_floating(model, jnp.float64)
+    grid = jnp.asarray(ts)
+    qs, vs, status = [], [], []
+    for start in range(0, q0.shape[0], chunk):
+        stop = min(start + chunk, q0.shape[0])
+        pad = chunk - (stop - start)
+        q_chunk = np.concatenate([q0[start:stop], np.repeat(q0[stop - 1 : stop], pad, axis=0)])
+        v_chunk = np.concatenate([v0[start:stop], np.repeat(v0[stop - 1 : stop], pad, axis=0)])
+        q, v, ok = _rollouts(model, jnp.asarray(q_chunk), jnp.asarray(v_chunk), grid, EVALUATION_INTEGRATOR)
+        q, v, ok = np.array(q), np.array(v), np.array(ok)
+        chunk_status = np.where(ok, 0, 1)
+        for index in np.flatnonzero(~ok):
+            q_f, v_f, ok_f = _rollouts(model, jnp.asarray(q_chunk[index : index + 1]), jnp.asarray(v_chunk[index : index + 1]), grid, FALLBACK_INTEGRATOR)
+            q[index], v[index] = np.asarray(q_f[0]), np.asarray(v_f[0])
+            if not (bool(ok_f[0]) and np.all(np.isfinite(q[index])) and np.all(np.isfinite(v[index]))):
+                chunk_status[index] = 2
+        qs.append(q[: stop - start])
+        vs.append(v[: stop - start])
+        status.append(chunk_status[: stop - start])
+    return np.concatenate(qs), np.concatenate(vs), np.concatenate(status)
+
+
+def _mean_std(values: np.ndarray) -> dict[str, float]:
+    finite = np.all(np.isfinite(values))
+    return {"mean": float(values.mean()) if finite else float("inf"), "std": float(values.std()) if finite else float("inf")}
+
+
+def _geometric_mean(ratios: np.ndarray) -> float:
+    clipped = np.maximum(np.nan_to_num(ratios, nan=1.0, posinf=1.0), RELATIVE_ERROR_FLOOR)
+    return float(np.exp(np.mean(np.log(clipped))))
+
+
+def score(system: AbstractMechanicalSystem, truth: Trajectories, q_hat: np.ndarray, v_hat: np.ndarray) -> dict[str, Any]:
+    """All metrics of predicted trajectories against the truth (arrays ``(n, T, bodies, dim)``)."""
+    q, v, t = truth.q, truth.v, truth.t
+    with np.errstate(over="ignore", invalid="ignore"):
+        energy_hat = np.asarray(system.energy(jnp.asarray(q_hat), jnp.asarray(v_hat)))
+        e_q = np.mean((q_hat - q) ** 2, axis=(-2, -1))[:, 1:]
+        e_v = np.mean((v_hat - v) ** 2, axis=(-2, -1))[:, 1:]
+        e_energy = ((energy_hat - truth.energy) ** 2)[:, 1:]
+        state_hat = np.concatenate([q_hat, v_hat], axis=-1).reshape(q.shape[0], q.shape[1], -1)
+        state = np.concatenate([q, v], axis=-1).reshape(q.shape[0], q.shape[1], -1)
+        difference = np.linalg.norm(state_hat - state, axis=-1)[:, 1:]
+        relative = difference / (np.linalg.norm(state_hat, axis=-1) + np.linalg.norm(state, axis=-1))[:, 1:]
+        relative_finzi = difference / np.linalg.norm(state_hat + state, axis=-1)[:, 1:]
+        relative_energy = (np.abs(energy_hat - truth.energy) / (np.abs(energy_hat) + np.abs(truth.energy)))[:, 1:]
+    short = t[1:] <= SHORT_HORIZON + 1e-9
+    entries = q.shape[-2] * q.shape[-1]
+    phi = np.asarray(jax.vmap(jax.vmap(lambda x: system.constraints(x, jnp.zeros((), x.dtype))))(jnp.asarray(np.nan_to_num(q_hat))))
+    result: dict[str, Any] = {
+        "n_trajectories": int(q.shape[0]),
+        "horizon": float(t[-1]),
+        "mse_q": _mean_std(e_q.mean(axis=1)),
+        "mse_e": _mean_std(e_energy.mean(axis=1)),
+        "mse_v": _mean_std(e_v.mean(axis=1)),
+        "mse_state": _mean_std(e_q.mean(axis=1) + e_v.mean(axis=1)),
+        "mse_q_body_summed": _mean_std(entries * e_q.mean(axis=1)),
+        "short_horizon": float(min(SHORT_HORIZON, t[-1])),
+        "mse_q_5s": _mean_std(e_q[:, short].mean(axis=1)),
+        "mse_e_5s": _mean_std(e_energy[:, short].mean(axis=1)),
+        "per_trajectory": {"mse_q": e_q.mean(axis=1).tolist(), "mse_e": e_energy.mean(axis=1).tolist()},
+        "max_constraint_violation": float(np.abs(phi).max(initial=0.0)) if np.all(np.isfinite(q_hat)) else float("inf"),
+        "relative_error_geomean": _geometric_mean(relative),
+        "relative_error_geomean_100_steps": _geometric_mean(relative[:, :100]),
+        "relative_error_geomean_finzi": _geometric_mean(relative_finzi),
+        "energy_relative_error_geomean": _geometric_mean(relative_energy),
+    }
+    curves = {
+        "t": t[1:],
+        "mse_q": e_q.mean(axis=0),
+        "mse_e": e_energy.mean(axis=0),
+    }
+    curves["accumulated_mse_q"] = np.cumsum(curves["mse_q"]) / np.arange(1, len(curves["mse_q"]) + 1)
+    curves["accumulated_mse_e"] = np.cumsum(curves["mse_e"]) / np.arange(1, len(curves["mse_e"]) + 1)
+    return {"metrics": result, "curves": curves}
+
+
+def evaluate(model: Any, dataset: Dataset, *, model_name: str = "model") -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """Roll ``model`` out on the test split of ``dataset`` and score it; returns (metrics, curves)."""
+    truth = dataset.test
+    q_hat, v_hat, status = predict(model, truth.q[:, 0], truth.v[:, 0], truth.t)
+    scored = score(dataset.system, truth, q_hat, v_hat)
+    metrics = {
+        "model": model_name,
+        "system": dataset.metadata["system"]["name"],
+        "system_parameters": dataset.metadata["system"]["parameters"],
+        **scored["metrics"],
+        "fallback_rollouts": int(np.sum(status == 1)),
+        "failed_rollouts": int(np.sum(status == 2)),
+        "flagged_trajectories": np.flatnonzero(status > 0).tolist(),
+        "integrator": EVALUATION_INTEGRATOR.describe(),
+    }
+    if isinstance(model, ConstrainedLagrangian):
+        mass = np.asarray(model.mass())
+        learned = mass if mass.ndim == 1 else np.diag(mass)[:: truth.q.shape[-1]]
+        true_mass = np.asarray(dataset.system.mass)
+        metrics["mass_ratios"] = {"learned": (learned / learned[0]).tolist(), "true": (true_mass / true_mass[0]).tolist()}
+    return metrics, scored["curves"]

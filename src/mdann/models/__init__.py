@@ -1,0 +1,150 @@
+"""The four learned models and the registry that builds them by name.
+
+| name | model | learns | knows |
+|---|---|---|---|
+| ``node`` | :class:`NeuralODE` | the whole vector field | nothing |
+| ``mechanics-nn`` | :class:`MechanicsNN` | ``M⁻¹(q)`` and ``ṗ`` | second-order structure |
+| ``clnn`` | :class:`ConstrainedLagrangian` + :class:`MLPPotential` | per-body masses, ``V`` | constraints |
+| ``mdann`` | :class:`ConstrainedLagrangian` + :class:`MultiscaleModularPotential` | masses, ``U_k``, ``W_k``, ``c`` | constraints |
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import PRNGKeyArray
+
+from mdann import _params
+from mdann.errors import ConfigurationError
+from mdann.mechanics import AbstractMechanicalSystem
+from mdann.models.base import AbstractDynamicsModel, Frozen, cast_floating, parameter_count, trainable_mask
+from mdann.models.black_box import MechanicsNN, NeuralODE
+from mdann.models.lagrangian import (
+    ConstrainedLagrangian,
+    FixedMass,
+    FullMass,
+    MLPPotential,
+    MultiscaleModularPotential,
+    PerBodyMass,
+    true_dynamics,
+)
+
+
+def _system_shape(system: AbstractMechanicalSystem, dim: int) -> tuple[int, int]:
+    return int(np.shape(system.mass)[0]), dim
+
+
+def build_node(system, dim, *, key, dtype, normalization=None, width: int = 256, depth: int = 3):
+    bodies, dim = _system_shape(system, dim)
+    return NeuralODE(bodies, dim, width=width, depth=depth, key=key, dtype=dtype)
+
+
+def build_mechanics_nn(system, dim, *, key, dtype, normalization=None, width: int = 256, depth: int = 2):
+    bodies, dim = _system_shape(system, dim)
+    return MechanicsNN(bodies, dim, width=width, depth=depth, key=key, dtype=dtype)
+
+
+def _mass(bodies: int, dim: int, full_mass: bool, key, dtype):
+    return FullMass(bodies * dim, key=key, dtype=dtype) if full_mass else PerBodyMass(bodies, key=key, dtype=dtype)
+
+
+def build_clnn(system, dim, *, key, dtype, normalization=None, width: int = 256, depth: int = 3, full_mass: bool = False):
+    bodies, dim = _system_shape(system, dim)
+    mass_key, potential_key = jax.random.split(key)
+    potential = MLPPotential(bodies, dim, width, depth, key=potential_key, dtype=dtype)
+    return ConstrainedLagrangian(_mass(bodies, dim, full_mass, mass_key, dtype), potential, cast_floating(system, dtype))
+
+
+def build_mdann(
+    system,
+    dim,
+    *,
+    key,
+    dtype,
+    normalization=None,
+    width: int = 64,
+    depth: int = 3,
+    scales: tuple = (1.0, 2.0, 4.0, 8.0, 16.0),
+    per_body_nets: bool = False,
+    inverse_scale_output: bool = False,
+    full_mass: bool = False,
+    input_norm: bool = True,
+    activation: str = "tanh",
+):
+    bodies, dim = _system_shape(system, dim)
+    if activation not in ("tanh", "srelu", "s2relu"):
+        raise ConfigurationError(f"unknown activation {activation!r}; choose tanh, srelu or s2relu")
+    if not scales or any(a <= 0 for a in scales):
+        raise ConfigurationError(f"scales must be positive numbers, got {scales!r}")
+    center, spread = (np.zeros(dim), 1.0) if (normalization is None or not input_norm) else normalization
+    mass_key, potential_key = jax.random.split(key)
+    potential = MultiscaleModularPotential(
+        bodies, dim, width=width, depth=depth, scales=tuple(scales), per_body_nets=per_body_nets,
+        inverse_scale_output=inverse_scale_output, activation=activation, center=center, spread=spread,
+        key=potential_key, dtype=dtype,
+    )
+    return ConstrainedLagrangian(_mass(bodies, dim, full_mass, mass_key, dtype), potential, cast_floating(system, dtype))
+
+
+MODELS: dict[str, Callable[..., AbstractDynamicsModel]] = {
+    "node": build_node,
+    "mechanics-nn": build_mechanics_nn,
+    "clnn": build_clnn,
+    "mdann": build_mdann,
+}
+"""Registry: CLI name -> builder ``(system, dim, *, key, dtype, normalization, **options)``."""
+
+
+def model_options(name: str) -> dict[str, Any]:
+    """The options of model ``name`` with their defaults."""
+    return _params.defaults(_builder(name))
+
+
+def _builder(name: str) -> Callable[..., AbstractDynamicsModel]:
+    try:
+        return MODELS[name]
+    except KeyError:
+        raise ConfigurationError(f"unknown model {name!r}; known models: {', '.join(MODELS)}") from None
+
+
+def make_model(
+    name: str,
+    system: AbstractMechanicalSystem,
+    dim: int,
+    *,
+    key: PRNGKeyArray,
+    dtype=jnp.float32,
+    normalization: tuple[Any, Any] | None = None,
+    options: dict[str, Any] | None = None,
+) -> AbstractDynamicsModel:
+    """Build model ``name`` for ``system`` (whose constraints the constrained models use); string
+    option values (``--option width=128``) are parsed by type. ``normalization`` is MDANN's fixed
+    ``(center, spread)`` of the training positions."""
+    builder = _builder(name)
+    arguments = _params.typed_arguments(f"model {name!r}", builder, options)
+    return builder(system, dim, key=key, dtype=dtype, normalization=normalization, **arguments)
+
+
+__all__ = [
+    "MODELS",
+    "AbstractDynamicsModel",
+    "ConstrainedLagrangian",
+    "FixedMass",
+    "Frozen",
+    "FullMass",
+    "MLPPotential",
+    "MechanicsNN",
+    "MultiscaleModularPotential",
+    "NeuralODE",
+    "PerBodyMass",
+    "cast_floating",
+    "make_model",
+    "model_options",
+    "parameter_count",
+    "trainable_mask",
+    "true_dynamics",
+]

@@ -1,0 +1,184 @@
+"""CLNN and MDANN: learned constant mass and potential, known constraints, and the shared dynamics core.
+
+Both are :class:`ConstrainedLagrangian` models; they differ only in the potential network (SPEC §4.3,
+§4.4). Accelerations come from :func:`mdann.mechanics.accelerations`, the same KKT solve that
+produces the ground truth.
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, PRNGKeyArray
+
+from mdann.mechanics import AbstractMechanicalSystem, MechanicalSystem, SchurComplement, accelerations
+from mdann.models.base import AbstractDynamicsModel, Frozen, State
+from mdann.models.nets import MLP, ResidualSubnet
+
+
+class PerBodyMass(eqx.Module):
+    """Positive per-body masses ``exp(s_i)``, ``s_i ~ 0.1·N(0, 1)`` at init (CLNN)."""
+
+    log_mass: Array
+
+    def __init__(self, bodies: int, *, key: PRNGKeyArray, dtype=jnp.float32):
+        self.log_mass = 0.1 * jax.random.normal(key, (bodies,), dtype)
+
+    def __call__(self) -> Array:
+        return jnp.exp(self.log_mass)
+
+
+class FullMass(eqx.Module):
+    """A constant full SPD mass matrix ``L Lᵀ`` from a learned lower-triangular factor (an ablation)."""
+
+    factor: Array
+
+    def __init__(self, size: int, *, key: PRNGKeyArray, dtype=jnp.float32):
+        self.factor = jnp.diag(0.1 * jax.random.normal(key, (size,), dtype))
+
+    def __call__(self) -> Array:
+        lower = jnp.tril(self.factor, -1) + jnp.diag(jnp.exp(jnp.diag(self.factor)))
+        return lower @ lower.T
+
+
+class FixedMass(eqx.Module):
+    """The true masses, not trained (used to check a model against the ground truth)."""
+
+    mass: Frozen
+
+    def __init__(self, mass: Any):
+        self.mass = Frozen(jnp.asarray(mass))
+
+    def __call__(self) -> Array:
+        return self.mass.value
+
+
+class MLPPotential(eqx.Module):
+    """CLNN's potential: an MLP over the flattened positions."""
+
+    net: MLP
+
+    def __init__(self, bodies: int, dim: int, width: int, depth: int, *, key: PRNGKeyArray, dtype=jnp.float32):
+        self.net = MLP(bodies * dim, 1, width, depth, gain=1.0, key=key, dtype=dtype)
+
+    def __call__(self, q: Float[Array, "bodies dim"]) -> Float[Array, ""]:
+        return self.net(q.reshape(-1))[0]
+
+
+class MultiscaleModularPotential(eqx.Module):
+    """MDANN's potential (paper Eq. 10–11, SPEC §4.4.2)::
+
+        V(x) = Σ_i c_i Σ_k U_k(α_k x̃_i) + Σ_{i<j} c_ij Σ_k ½ [W_k(α_k x̃_i, α_k x̃_j) + W_k(α_k x̃_j, α_k x̃_i)]
+
+    with ``x̃ = (x − μ)/σ`` a fixed normalization from the training positions. The K subnetworks of
+    each kind are stacked and evaluated by one ``vmap`` (a few batched matrix products). With
+    ``per_body_nets`` each body (each pair) has its own stack; otherwise one stack is shared.
+    """
+
+    body_nets: ResidualSubnet
+    pair_nets: ResidualSubnet | None
+    body_weights: Array
+    pair_weights: Array
+    center: Frozen
+    spread: Frozen
+    scales: tuple[float, ...] = eqx.field(static=True)
+    pairs: tuple[tuple[int, int], ...] = eqx.field(static=True)
+    per_body_nets: bool = eqx.field(static=True)
+    inverse_scale_output: bool = eqx.field(static=True)
+
+    def __init__(
+        self,
+        bodies: int,
+        dim: int,
+        *,
+        width: int,
+        depth: int,
+        scales: tuple[float, ...],
+        per_body_nets: bool,
+        inverse_scale_output: bool,
+        activation: str,
+        center: Any,
+        spread: Any,
+        key: PRNGKeyArray,
+        dtype=jnp.float32,
+    ):
+        body_key, pair_key = jax.random.split(key)
+        self.scales = tuple(float(a) for a in scales)
+        self.pairs = tuple(itertools.combinations(range(bodies), 2))
+        self.per_body_nets = per_body_nets
+        self.inverse_scale_output = inverse_scale_output
+        k = len(self.scales)
+
+        def stack(count: int, in_size: int, stack_key):
+            make = lambda one: ResidualSubnet(in_size, width, depth, activation=activation, key=one, dtype=dtype)  # noqa: E731
+            keys = jax.random.split(stack_key, count * k).reshape(count, k, -1) if per_body_nets else jax.random.split(stack_key, k)
+            return eqx.filter_vmap(eqx.filter_vmap(make))(keys) if per_body_nets else eqx.filter_vmap(make)(keys)
+
+        self.body_nets = stack(bodies, dim, body_key)
+        self.pair_nets = stack(len(self.pairs), 2 * dim, pair_key) if self.pairs else None
+        self.body_weights = jnp.full((bodies,), 0.5, dtype)
+        self.pair_weights = jnp.full((len(self.pairs),), 0.5, dtype)
+        self.center = Frozen(jnp.asarray(center, dtype))
+        self.spread = Frozen(jnp.asarray(spread, dtype))
+
+    def _scale_sum(self, nets: ResidualSubnet, inputs: Array) -> Array:
+        """``Σ_k out_k · net_k(α_k u)`` for one input ``u`` and one stack of K subnetworks."""
+        alphas = jnp.asarray(self.scales, inputs.dtype)
+        outputs = eqx.filter_vmap(lambda net, alpha: net(alpha * inputs))(nets, alphas)
+        return jnp.sum(outputs / alphas) if self.inverse_scale_output else jnp.sum(outputs)
+
+    def __call__(self, q: Float[Array, "bodies dim"]) -> Float[Array, ""]:
+        x = (q - self.center.value) / self.spread.value
+        if self.per_body_nets:
+            body_terms = eqx.filter_vmap(self._scale_sum)(self.body_nets, x)
+        else:
+            body_terms = jax.vmap(lambda xi: self._scale_sum(self.body_nets, xi))(x)
+        energy = jnp.sum(self.body_weights * body_terms)
+        if not self.pairs:
+            return energy
+        first = jnp.asarray([i for i, _ in self.pairs])
+        second = jnp.asarray([j for _, j in self.pairs])
+        forward = jnp.concatenate([x[first], x[second]], axis=-1)
+        backward = jnp.concatenate([x[second], x[first]], axis=-1)
+        if self.per_body_nets:
+            pair_terms = eqx.filter_vmap(lambda nets, a, b: 0.5 * (self._scale_sum(nets, a) + self._scale_sum(nets, b)))(
+                self.pair_nets, forward, backward
+            )
+        else:
+            pair_terms = jax.vmap(lambda a, b: 0.5 * (self._scale_sum(self.pair_nets, a) + self._scale_sum(self.pair_nets, b)))(
+                forward, backward
+            )
+        return energy + jnp.sum(self.pair_weights * pair_terms)
+
+
+class ConstrainedLagrangian(AbstractDynamicsModel):
+    """``M q̈ + Φ_qᵀ λ = F − ∇V``, ``Φ = 0``: learned ``M`` and ``V``; constraints and external forces
+    from the ``known`` system. Accelerations from the shared KKT core (Schur complement)."""
+
+    mass: eqx.Module
+    potential: eqx.Module
+    known: Frozen
+
+    def __init__(self, mass: eqx.Module, potential: Any, known: AbstractMechanicalSystem):
+        self.mass = mass
+        self.potential = potential
+        self.known = known if isinstance(known, Frozen) else Frozen(known)
+
+    def mechanical_system(self) -> MechanicalSystem:
+        """The learned system as a :class:`~mdann.mechanics.MechanicalSystem` (for simulation, energy)."""
+        known = self.known.value
+        return MechanicalSystem(mass=self.mass(), potential=self.potential, constraints=known.constraints, force=known.force)
+
+    def vector_field(self, t: Array, z: State) -> State:
+        q, v = z
+        return v, accelerations(self.mechanical_system(), q, v, t, kkt=SchurComplement())
+
+
+def true_dynamics(system: AbstractMechanicalSystem) -> ConstrainedLagrangian:
+    """The exact dynamics of ``system`` as a model (true mass and potential, nothing trained)."""
+    return ConstrainedLagrangian(FixedMass(np.asarray(system.mass)), system.potential, system)

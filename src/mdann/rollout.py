@@ -1,0 +1,126 @@
+"""Roll a learned model (or the true dynamics) out from Cartesian initial states on a time grid.
+
+Shared by training (short windows, fixed-step RK4 or dopri5, differentiable) and evaluation (long
+rollouts, dopri5 in float64 with an RK4 fallback).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, ClassVar
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array
+
+from mdann.errors import ConfigurationError
+
+METHODS = ("rk4", "dopri5")
+
+_RK4_TABLEAU = diffrax.ButcherTableau(
+    a_lower=(np.array([0.5]), np.array([0.0, 0.5]), np.array([0.0, 0.0, 1.0])),
+    b_sol=np.array([1 / 6, 1 / 3, 1 / 3, 1 / 6]),
+    b_error=np.array([1 / 6 - 1.0, 1 / 3, 1 / 3, 1 / 6]),  # against Euler; unused at fixed steps
+    c=np.array([0.5, 0.5, 1.0]),
+)
+
+
+class ClassicalRK4(diffrax.AbstractERK):
+    """The classical 4th-order Runge–Kutta method (the anchors' training integrator), expressed as a
+    Diffrax Butcher tableau. Meant for fixed steps (``diffrax.StepTo``)."""
+
+    tableau: ClassVar[diffrax.ButcherTableau] = _RK4_TABLEAU
+    interpolation_cls: ClassVar[Callable[..., diffrax.ThirdOrderHermitePolynomialInterpolation]] = (
+        diffrax.ThirdOrderHermitePolynomialInterpolation.from_k
+    )
+
+    def order(self, terms):
+        return 4
+
+
+@dataclasses.dataclass(frozen=True)
+class Integrator:
+    """How a model is integrated: fixed-step ``rk4`` with ``substeps`` steps per grid interval (the
+    steps land exactly on the grid), or adaptive ``dopri5`` at ``rtol``/``atol``."""
+
+    method: str = "rk4"
+    substeps: int = 1
+    rtol: float = 1e-6
+    atol: float = 1e-9
+    max_steps: int = 16_384
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ConfigurationError(f"unknown integrator {self.method!r}; choose one of {', '.join(METHODS)}")
+        if not isinstance(self.substeps, int) or self.substeps < 1:
+            raise ConfigurationError(f"substeps must be a positive integer, got {self.substeps!r}")
+        if self.rtol <= 0 or self.atol <= 0 or self.max_steps <= 0:
+            raise ConfigurationError("integrator tolerances and max_steps must be positive")
+
+    def describe(self) -> str:
+        if self.method == "rk4":
+            return f"rk4 ×{self.substeps} substeps"
+        return f"dopri5 rtol {self.rtol:g} atol {self.atol:g}"
+
+
+def rollout(model: Any, q0: Array, v0: Array, ts: Array, integrator: Integrator) -> tuple[Array, Array, Array]:
+    """Integrate ``model`` from ``(q0, v0)``; returns ``(q, v)`` on ``ts`` (``(T, bodies, dim)`` each)
+    and whether the solve succeeded. One initial state; batch with ``jax.vmap``."""
+    z0 = model.encode(q0, v0)
+    if integrator.method == "rk4":
+        fine = jnp.linspace(ts[0], ts[-1], (ts.shape[0] - 1) * integrator.substeps + 1)
+        solver: diffrax.AbstractSolver = ClassicalRK4()
+        controller: diffrax.AbstractStepSizeController = diffrax.StepTo(ts=fine)
+        dt0, max_steps = None, fine.shape[0] - 1
+    else:
+        solver = diffrax.Dopri5()
+        controller = diffrax.PIDController(rtol=integrator.rtol, atol=integrator.atol)
+        dt0, max_steps = None, integrator.max_steps
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(model),
+        solver,
+        t0=ts[0],
+        t1=ts[-1],
+        dt0=dt0,
+        y0=z0,
+        saveat=diffrax.SaveAt(ts=ts),
+        stepsize_controller=controller,
+        max_steps=max_steps,
+        throw=False,
+    )
+    q, v = jax.vmap(lambda *z: model.decode(z))(*sol.ys)
+    finite = jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(v))
+    return q, v, (sol.result == diffrax.RESULTS.successful) & finite
+
+
+def rollout_batch(model: Any, q0: Array, v0: Array, ts: Array, integrator: Integrator) -> tuple[Array, Array, Array]:
+    """:func:`rollout` for a batch of initial states ``(B, bodies, dim)``; returns ``(B, T, ...)``.
+
+    With fixed-step RK4 every member takes the same steps, so the batch is integrated as one ODE
+    over the stacked state (the same arithmetic as separate solves, with one solver loop instead of
+    ``B`` masked ones); adaptive dopri5 keeps one step-size controller per member (``vmap``).
+    """
+    if integrator.method != "rk4":
+        return jax.vmap(lambda a, b: rollout(model, a, b, ts, integrator))(q0, v0)
+    batched = _BatchedModel(model)
+    q, v, ok = rollout(batched, q0, v0, ts, integrator)
+    return jnp.swapaxes(q, 0, 1), jnp.swapaxes(v, 0, 1), jnp.broadcast_to(ok, q0.shape[:1])
+
+
+class _BatchedModel(eqx.Module):
+    """A model over a stacked batch of states: ``vmap`` of encode, vector field and decode."""
+
+    model: Any
+
+    def encode(self, q, v):
+        return jax.vmap(self.model.encode)(q, v)
+
+    def decode(self, z):
+        return jax.vmap(lambda *zi: self.model.decode(zi))(*z)
+
+    def __call__(self, t, z, args=None):
+        return jax.vmap(lambda *zi: self.model.vector_field(t, zi))(*z)

@@ -1,0 +1,460 @@
+"""Training (SPEC §5): windows of the training trajectories, an MSE on (q, v), AdamW with cosine decay
+and clipping, the integrator floor, atomic checkpoints and exact resume.
+
+A run directory holds ``checkpoint.eqx`` (a JSON header line, then the Equinox leaves of the model and
+the optimizer state; no pickle), ``history.jsonl`` (one JSON object per logged step) and ``run.json``
+(the summary, written at the end).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from mdann import _io
+from mdann.data import Dataset
+from mdann.errors import ConfigurationError, MdannError
+from mdann.models import AbstractDynamicsModel, make_model, parameter_count, trainable_mask, true_dynamics
+from mdann.rollout import Integrator, rollout_batch
+
+CHECKPOINT = "checkpoint.eqx"
+HISTORY = "history.jsonl"
+SUMMARY = "run.json"
+CHECKPOINT_FORMAT = "mdann-checkpoint"
+CHECKPOINT_VERSION = 1
+DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
+BOOKKEEPING = ("checkpoint_every", "log_every")  # options that do not change the numbers; free on resume
+AUTO_CANDIDATES = (Integrator("rk4", 1), Integrator("rk4", 2), Integrator("rk4", 4), Integrator("rk4", 8), Integrator("dopri5", rtol=1e-6, atol=1e-8))
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Everything that determines a training run; recorded in every checkpoint.
+
+    ``integrator="auto"`` measures the integrator floor of each candidate (RK4 with 1, 2, 4, 8
+    substeps, then dopri5) and takes the first whose mean floor is at most ``floor_target`` and whose
+    worst window is at most ``1000 × floor_target``.
+    """
+
+    model: str
+    options: dict[str, Any] = dataclasses.field(default_factory=dict)
+    steps: int = 8000
+    batch: int = 200
+    lr: float = 3e-3
+    weight_decay: float = 1e-4
+    optimizer: str = "adamw"
+    clip: float = 1.0
+    window: int = 5
+    loss_scale: str = "std"
+    dtype: str = "float32"
+    integrator: str = "auto"
+    substeps: int = 1
+    floor_target: float = 1e-7
+    seed: int = 0
+    checkpoint_every: int = 500
+    log_every: int = 10
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "batch", "window", "substeps", "checkpoint_every", "log_every"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+                raise ConfigurationError(f"{name.replace('_', '-')} must be a positive integer, got {value!r}")
+        if self.window < 2:
+            raise ConfigurationError(f"window must hold at least 2 samples, got {self.window}")
+        for name in ("lr", "floor_target"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ConfigurationError(f"{name.replace('_', '-')} must be positive and finite, got {value!r}")
+        for name in ("weight_decay", "clip"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ConfigurationError(f"{name.replace('_', '-')} must be non-negative and finite, got {value!r}")
+        choices = {"optimizer": ("adamw", "adam"), "loss_scale": ("std", "none"), "dtype": tuple(DTYPES), "integrator": ("auto", "rk4", "dopri5")}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ConfigurationError(f"{name.replace('_', '-')} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigurationError(f"seed must be a non-negative integer, got {self.seed!r}")
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+# --------------------------------------------------------------------------------------------------
+# Windows, loss scale, normalization
+
+
+@dataclasses.dataclass(frozen=True)
+class Windows:
+    """All non-overlapping windows of ``length`` samples (the last sample of each trajectory dropped
+    when it does not fill a window): ``q``, ``v`` of shape ``(windows, length, bodies, dim)``."""
+
+    q: np.ndarray
+    v: np.ndarray
+    times: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return self.q.shape[0]
+
+
+def make_windows(q: np.ndarray, v: np.ndarray, t: np.ndarray, length: int) -> Windows:
+    trajectories, samples = q.shape[:2]
+    per_trajectory = (samples - 1) // length
+    if per_trajectory < 1:
+        raise ConfigurationError(f"trajectories of {samples} samples are too short for windows of {length}")
+    used = per_trajectory * length
+    shape = (trajectories * per_trajectory, length) + q.shape[2:]
+    return Windows(q=q[:, :used].reshape(shape), v=v[:, :used].reshape(shape), times=t[:length] - t[0])
+
+
+def loss_scales(q: np.ndarray, v: np.ndarray, kind: str) -> tuple[np.ndarray, np.ndarray]:
+    """Per-component standard deviations of positions and velocities (``"std"``), or ones (``"none"``)."""
+    if kind == "none":
+        return np.ones(q.shape[-2:]), np.ones(v.shape[-2:])
+    flat_q, flat_v = q.reshape((-1,) + q.shape[-2:]), v.reshape((-1,) + v.shape[-2:])
+    return np.maximum(flat_q.std(axis=0), 1e-8), np.maximum(flat_v.std(axis=0), 1e-8)
+
+
+def position_normalization(q: np.ndarray) -> tuple[np.ndarray, float]:
+    """MDANN's fixed isotropic input map: mean position ``μ`` (per axis) and scalar RMS spread ``σ``."""
+    flat = q.reshape(-1, q.shape[-1])
+    center = flat.mean(axis=0)
+    return center, float(np.sqrt(np.mean(np.sum((flat - center) ** 2, axis=-1))))
+
+
+def window_losses(model, q: jax.Array, v: jax.Array, times, integrator: Integrator, scale_q, scale_v) -> jax.Array:
+    """Scaled MSE of each window: mean over samples, bodies, axes, and (q, v)."""
+    q_hat, v_hat, _ = rollout_batch(model, q[:, 0], v[:, 0], times, integrator)
+    error_q = jnp.mean(((q_hat - q) / scale_q) ** 2, axis=(1, 2, 3))
+    error_v = jnp.mean(((v_hat - v) / scale_v) ** 2, axis=(1, 2, 3))
+    return 0.5 * (error_q + error_v)
+
+
+_compiled_window_losses = eqx.filter_jit(window_losses)
+
+
+def integrator_floor(dataset: Dataset, windows: Windows, integrator: Integrator, scales, *, chunk: int = 2000) -> dict[str, float]:
+    """The loss of the *true* dynamics pushed through ``integrator`` on every window (float64):
+    the best a training run with this integrator can do."""
+    model = true_dynamics(dataset.system)
+    times = jnp.asarray(windows.times)
+    values = []
+    for start in range(0, windows.count, chunk):
+        q = jnp.asarray(windows.q[start : start + chunk])
+        v = jnp.asarray(windows.v[start : start + chunk])
+        values.append(np.asarray(_compiled_window_losses(model, q, v, times, integrator, jnp.asarray(scales[0]), jnp.asarray(scales[1]))))
+    losses = np.concatenate(values)
+    losses = np.where(np.isfinite(losses), losses, np.inf)
+    return {
+        "integrator": integrator.describe(),
+        "mean": float(losses.mean()),
+        "median": float(np.median(losses)),
+        "p99": float(np.quantile(losses, 0.99)),
+        "max": float(losses.max()),
+        "fraction_above_1e-2": float(np.mean(losses > 1e-2)),
+    }
+
+
+def choose_integrator(
+    config: TrainConfig, dataset: Dataset, windows: Windows, scales, report: Callable[[str], None]
+) -> tuple[Integrator, dict[str, float]]:
+    """The training integrator of ``config`` and its measured floor (printed through ``report``)."""
+    if config.integrator == "rk4":
+        candidates: tuple[Integrator, ...] = (Integrator("rk4", config.substeps),)
+    elif config.integrator == "dopri5":
+        candidates = (AUTO_CANDIDATES[-1],)
+    else:
+        candidates = AUTO_CANDIDATES
+    for candidate in candidates:
+        floor = integrator_floor(dataset, windows, candidate, scales)
+        report(
+            f"integrator floor, {floor['integrator']}: mean {floor['mean']:.2e}, median {floor['median']:.2e}, "
+            f"p99 {floor['p99']:.2e}, max {floor['max']:.2e}, {100 * floor['fraction_above_1e-2']:.1f}% of windows above 1e-2"
+        )
+        acceptable = floor["mean"] <= config.floor_target and floor["max"] <= 1000 * config.floor_target
+        if acceptable or len(candidates) == 1:
+            return candidate, floor
+    return candidate, floor
+
+
+# --------------------------------------------------------------------------------------------------
+# Model, optimizer, step
+
+
+def build_model(config: TrainConfig, dataset: Dataset) -> AbstractDynamicsModel:
+    """The freshly initialized model of ``config`` for ``dataset`` (deterministic in ``config.seed``)."""
+    return make_model(
+        config.model,
+        dataset.system,
+        dataset.train.q.shape[-1],
+        key=jax.random.PRNGKey(config.seed),
+        dtype=DTYPES[config.dtype],
+        normalization=position_normalization(dataset.train.q),
+        options=config.options,
+    )
+
+
+def build_schedule(config: TrainConfig) -> optax.Schedule:
+    """Cosine annealing from ``lr`` to 0 over ``steps``."""
+    return optax.cosine_decay_schedule(config.lr, config.steps)
+
+
+def build_optimizer(config: TrainConfig) -> optax.GradientTransformation:
+    schedule = build_schedule(config)
+    if config.optimizer == "adamw":
+        core = optax.adamw(schedule, weight_decay=config.weight_decay)
+    else:
+        core = optax.adam(schedule)
+    return optax.chain(optax.clip_by_global_norm(config.clip), core) if config.clip > 0 else core
+
+
+def batch_indices(seed: int, step: int, count: int, batch: int) -> np.ndarray:
+    """Windows of optimizer step ``step``: epoch-wise permutations, a pure function of (seed, step),
+    so that a resumed run sees exactly the batches an uninterrupted one would."""
+    batch = min(batch, count)
+    per_epoch = count // batch
+    epoch, position = divmod(step, per_epoch)
+    permutation = np.random.default_rng([seed, epoch]).permutation(count)
+    return permutation[position * batch : (position + 1) * batch]
+
+
+def make_step(optimizer: optax.GradientTransformation, integrator: Integrator):
+    """One compiled optimizer step: loss, gradient, clipped AdamW update."""
+
+    @eqx.filter_jit
+    def step(params, static, opt_state, q, v, times, scale_q, scale_v):
+        def loss_fn(p):
+            model = eqx.combine(p, static)
+            return jnp.mean(window_losses(model, q, v, times, integrator, scale_q, scale_v))
+
+        loss, grads = eqx.filter_value_and_grad(loss_fn)(params)
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        return eqx.apply_updates(params, updates), opt_state, loss, optax.tree.norm(grads)
+
+    return step
+
+
+# --------------------------------------------------------------------------------------------------
+# Checkpoints
+
+
+def _header(config: TrainConfig, dataset: Dataset, step: int, integrator: Integrator, floor: dict, extra: dict | None = None):
+    return {
+        "format": CHECKPOINT_FORMAT,
+        "format_version": CHECKPOINT_VERSION,
+        "step": step,
+        "config": config.to_json(),
+        "integrator": dataclasses.asdict(integrator),
+        "integrator_floor": floor,
+        "dataset_fingerprint": dataset.fingerprint,
+        "system": dataset.metadata["system"],
+        "jax": jax.__version__,
+        **(extra or {}),
+    }
+
+
+def save_checkpoint(path: Path, header: dict[str, Any], model, opt_state) -> None:
+    """Header line (JSON) + Equinox leaves of ``(model, opt_state)``, written atomically."""
+    buffer = io.BytesIO()
+    buffer.write((json.dumps(header) + "\n").encode())
+    eqx.tree_serialise_leaves(buffer, (model, opt_state))
+    _io.atomic_write_bytes(path, buffer.getvalue())
+
+
+def read_checkpoint_header(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise MdannError(f"no checkpoint at {path}")
+    with path.open("rb") as stream:
+        line = stream.readline()
+    try:
+        header = json.loads(line)
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise MdannError(f"{path} is not an mdann checkpoint (unreadable header)") from None
+    if not isinstance(header, dict) or header.get("format") != CHECKPOINT_FORMAT:
+        raise MdannError(f"{path} is not an mdann checkpoint")
+    if header.get("format_version") != CHECKPOINT_VERSION:
+        raise MdannError(f"{path} has checkpoint format {header.get('format_version')}, expected {CHECKPOINT_VERSION}")
+    return header
+
+
+def load_checkpoint(path: Path, template_model, template_opt_state) -> tuple[dict[str, Any], Any, Any]:
+    """Read a checkpoint into templates of the same structure; clear errors for truncation."""
+    header = read_checkpoint_header(path)
+    with path.open("rb") as stream:
+        stream.readline()
+        try:
+            model, opt_state = eqx.tree_deserialise_leaves(stream, (template_model, template_opt_state))
+        except Exception as error:  # truncated file or a different model structure
+            raise MdannError(f"{path} is truncated or belongs to a different model ({type(error).__name__})") from None
+    return header, model, opt_state
+
+
+# --------------------------------------------------------------------------------------------------
+# The loop
+
+
+@dataclasses.dataclass
+class TrainResult:
+    model: AbstractDynamicsModel
+    summary: dict[str, Any]
+
+
+def _read_history(path: Path, up_to_step: int) -> list[str]:
+    """Logged lines with ``step <= up_to_step`` (a torn last line from a crash is dropped)."""
+    if not path.exists():
+        return []
+    kept = []
+    for line in path.read_text().splitlines():
+        try:
+            if json.loads(line)["step"] <= up_to_step:
+                kept.append(line)
+        except (json.JSONDecodeError, KeyError, TypeError):
+            continue
+    return kept
+
+
+def train(
+    dataset: Dataset,
+    config: TrainConfig,
+    out: str | Path,
+    *,
+    resume: bool = False,
+    until: int | None = None,
+    report: Callable[[str], None] = print,
+    progress: bool = True,
+) -> TrainResult:
+    """Train ``config.model`` on ``dataset`` into the run directory ``out`` (see module docstring).
+
+    ``until`` stops after that many steps with a checkpoint, to be continued with ``resume=True``
+    (a long run done in sittings); the result equals an uninterrupted run bit for bit.
+    """
+    out = Path(out)
+    checkpoint_path = out / CHECKPOINT
+    if resume and not checkpoint_path.exists():
+        raise MdannError(f"nothing to resume: {checkpoint_path} does not exist")
+    if not resume and checkpoint_path.exists():
+        raise MdannError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+
+    dtype = DTYPES[config.dtype]
+    windows = make_windows(dataset.train.q, dataset.train.v, dataset.train.t, config.window)
+    scales = loss_scales(dataset.train.q, dataset.train.v, config.loss_scale)
+    model = build_model(config, dataset)
+    params, static = eqx.partition(model, trainable_mask(model))
+    optimizer = build_optimizer(config)
+    opt_state = optimizer.init(params)
+    start = 0
+    if resume:
+        header = read_checkpoint_header(checkpoint_path)
+        differing = [
+            name for name, value in config.to_json().items()
+            if name not in BOOKKEEPING and header["config"].get(name) != value
+        ]
+        if differing:
+            recorded = ", ".join(f"{name}={header['config'].get(name)!r}" for name in differing)
+            raise MdannError(f"{checkpoint_path} was written with different options ({recorded}); resume with the same options")
+        if header["dataset_fingerprint"] != dataset.fingerprint:
+            raise MdannError(f"{checkpoint_path} was trained on a different dataset (fingerprint differs)")
+        if header["step"] >= config.steps:
+            raise MdannError(f"the run in {out} is already finished ({header['step']} of {config.steps} steps)")
+        header, model, opt_state = load_checkpoint(checkpoint_path, model, opt_state)
+        params, static = eqx.partition(model, trainable_mask(model))
+        integrator = Integrator(**header["integrator"])
+        floor = header["integrator_floor"]
+        start = header["step"]
+        report(f"resuming {config.model} from step {start} of {config.steps}")
+    else:
+        integrator, floor = choose_integrator(config, dataset, windows, scales, report)
+    report(f"{config.model}: {parameter_count(model)} parameters, {windows.count} windows of {config.window}, training with {integrator.describe()}")
+
+    history_path = out / HISTORY
+    _io.atomic_write_bytes(history_path, "".join(line + "\n" for line in _read_history(history_path, start)).encode())
+    step_fn = make_step(optimizer, integrator)
+    window_q = jnp.asarray(windows.q, dtype)
+    window_v = jnp.asarray(windows.v, dtype)
+    times = jnp.asarray(windows.times, dtype)
+    scale_q, scale_v = jnp.asarray(scales[0], dtype), jnp.asarray(scales[1], dtype)
+
+    def checkpoint(step: int) -> None:
+        save_checkpoint(checkpoint_path, _header(config, dataset, step, integrator, floor), eqx.combine(params, static), opt_state)
+
+    from tqdm import tqdm
+
+    started = time.perf_counter()
+    loss = grad_norm = jnp.nan
+    with history_path.open("a") as history, tqdm(
+        total=config.steps, initial=start, desc=f"training {config.model}", unit="step", disable=None if progress else True
+    ) as bar:
+        stop = config.steps if until is None else min(until, config.steps)
+        for step in range(start, stop):
+            index = jnp.asarray(batch_indices(config.seed, step, windows.count, config.batch))
+            params, opt_state, loss, grad_norm = step_fn(
+                params, static, opt_state, window_q[index], window_v[index], times, scale_q, scale_v
+            )
+            done = step + 1
+            if done % config.log_every == 0 or done == config.steps:
+                value = float(loss)
+                if not math.isfinite(value):
+                    raise MdannError(
+                        f"the loss became non-finite at step {done}; lower --lr or choose a finer integrator "
+                        f"(last checkpoint kept in {checkpoint_path})"
+                    )
+                record = {"step": done, "loss": value, "grad_norm": float(grad_norm), "lr": float(build_schedule(config)(step)),
+                          "seconds": round(time.perf_counter() - started, 3)}
+                history.write(json.dumps(record) + "\n")
+                history.flush()
+                bar.set_postfix(loss=f"{value:.3e}")
+            bar.update(1)
+            if done % config.checkpoint_every == 0 or done in (config.steps, stop):
+                checkpoint(done)
+    wall = time.perf_counter() - started
+    model = eqx.combine(params, static)
+    summary = {
+        "model": config.model,
+        "system": dataset.metadata["system"],
+        "steps": config.steps,
+        "completed_steps": stop,
+        "final_loss": float(loss),
+        "parameters": parameter_count(model),
+        "integrator": integrator.describe(),
+        "integrator_floor": floor,
+        "seconds": wall,
+        "seconds_per_step": wall / max(config.steps - start, 1),
+        "config": config.to_json(),
+        "dataset_fingerprint": dataset.fingerprint,
+    }
+    _io.atomic_write_json(out / SUMMARY, summary)
+    return TrainResult(model=model, summary=summary)
+
+
+def load_run(run: str | Path, dataset: Dataset) -> tuple[AbstractDynamicsModel, dict[str, Any]]:
+    """The trained model of run directory ``run`` (its last checkpoint) and the checkpoint header."""
+    path = Path(run) / CHECKPOINT
+    header = read_checkpoint_header(path)
+    if header["system"] != dataset.metadata["system"]:
+        raise MdannError(
+            f"the run in {run} was trained on {header['system']['name']} {header['system']['parameters']}, "
+            f"not on the dataset's {dataset.metadata['system']['name']} {dataset.metadata['system']['parameters']}"
+        )
+    config = TrainConfig(**header["config"])
+    model = build_model(config, dataset)
+    params, _ = eqx.partition(model, trainable_mask(model))
+    opt_state = build_optimizer(config).init(params)
+    header, model, _ = load_checkpoint(path, model, opt_state)
+    return model, header
+
+
+__all__ = ["TrainConfig", "TrainResult", "Windows", "integrator_floor", "load_run", "make_windows", "train"]

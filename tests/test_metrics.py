@@ -1,0 +1,63 @@
+"""Metrics against analytic values, and honest accounting of failed rollouts."""
+
+import jax.numpy as jnp
+import numpy as np
+
+from mdann.metrics import evaluate, score
+from mdann.models import AbstractDynamicsModel, true_dynamics
+
+G = 9.81
+
+
+def test_truth_scores_zero(tiny_datasets):
+    _, dataset = tiny_datasets["double"]
+    metrics = score(dataset.system, dataset.test, dataset.test.q, dataset.test.v)["metrics"]
+    for key in ("mse_q", "mse_v", "mse_q_5s"):
+        assert metrics[key] == {"mean": 0.0, "std": 0.0}, key
+    for key in ("mse_e", "mse_e_5s"):  # the stored energy and the recomputed one differ by rounding
+        assert metrics[key]["mean"] < 1e-20, key
+    assert metrics["relative_error_geomean"] == 1e-7  # the floor of the log-mean
+    assert metrics["max_constraint_violation"] < 1e-9
+
+
+def test_constant_offset_gives_the_analytic_errors(tiny_datasets):
+    """Shift every position by c = (a, b): MSE_q = (a² + b²)/2 and, since V = g Σ m_i y_i,
+    every energy shifts by g (m1 + m2) b, so MSE_E = (g (m1 + m2) b)²."""
+    _, dataset = tiny_datasets["double"]
+    offset = np.array([0.03, -0.02])
+    metrics = score(dataset.system, dataset.test, dataset.test.q + offset, dataset.test.v)["metrics"]
+    np.testing.assert_allclose(metrics["mse_q"]["mean"], np.mean(offset**2), rtol=1e-12)
+    assert metrics["mse_q"]["std"] < 1e-15
+    np.testing.assert_allclose(metrics["mse_e"]["mean"], (G * 101.0 * offset[1]) ** 2, rtol=1e-9)
+    np.testing.assert_allclose(metrics["mse_q_body_summed"]["mean"], 4 * np.mean(offset**2), rtol=1e-12)
+
+
+def test_accumulated_curve_ends_at_the_table_value(tiny_datasets):
+    _, dataset = tiny_datasets["double"]
+    rng = np.random.default_rng(0)
+    q_hat = dataset.test.q + 0.01 * rng.normal(size=dataset.test.q.shape)
+    scored = score(dataset.system, dataset.test, q_hat, dataset.test.v)
+    np.testing.assert_allclose(scored["curves"]["accumulated_mse_q"][-1], scored["metrics"]["mse_q"]["mean"], rtol=1e-12)
+
+
+def test_true_dynamics_evaluate_to_solver_tolerance(tiny_datasets):
+    _, dataset = tiny_datasets["coupled"]
+    metrics, _ = evaluate(true_dynamics(dataset.system), dataset)
+    assert metrics["mse_q"]["mean"] < 1e-10 and metrics["failed_rollouts"] == 0 and metrics["fallback_rollouts"] == 0
+    assert metrics["mass_ratios"]["learned"] == metrics["mass_ratios"]["true"]
+
+
+class Exploding(AbstractDynamicsModel):
+    """q̇ = v, v̇ = q³·10⁴: blows up in finite time from |q| ~ 1 — no integrator can follow it."""
+
+    def vector_field(self, t, z):
+        q, v = z
+        return v, 1e4 * q**3
+
+
+def test_failed_rollouts_are_counted_not_dropped(tiny_datasets):
+    _, dataset = tiny_datasets["double"]
+    metrics, _ = evaluate(Exploding(), dataset)
+    assert metrics["failed_rollouts"] == dataset.test.q.shape[0]
+    assert metrics["flagged_trajectories"] == list(range(dataset.test.q.shape[0]))
+    assert metrics["mse_q"]["mean"] == float("inf")

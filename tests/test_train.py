@@ -1,0 +1,119 @@
+"""Training: windows, the integrator floor, every model learns, resume is bit-identical."""
+
+import json
+import shutil
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mdann
+from mdann import models
+from mdann.rollout import Integrator
+from mdann.train import (
+    TrainConfig,
+    build_model,
+    integrator_floor,
+    load_run,
+    loss_scales,
+    make_windows,
+    train,
+    window_losses,
+)
+
+
+def test_windows_are_the_non_overlapping_chunks_of_each_trajectory(tiny_datasets):
+    _, dataset = tiny_datasets["double"]
+    windows = make_windows(dataset.train.q, dataset.train.v, dataset.train.t, 5)
+    assert windows.q.shape == (4 * 4, 5, 2, 2)  # 21 samples -> 4 windows of 5, the last sample dropped
+    np.testing.assert_array_equal(windows.q[1, 0], dataset.train.q[0, 5])
+    np.testing.assert_array_equal(windows.q[4, 0], dataset.train.q[1, 0])
+    np.testing.assert_allclose(windows.times, [0.0, 0.01, 0.02, 0.03, 0.04])
+    with pytest.raises(mdann.ConfigurationError, match="too short"):
+        make_windows(dataset.train.q, dataset.train.v, dataset.train.t, 30)
+
+
+def test_integrator_floor_ranks_integrators(tiny_datasets):
+    _, coupled = tiny_datasets["coupled"]
+    windows = make_windows(coupled.train.q, coupled.train.v, coupled.train.t, 5)
+    scales = loss_scales(coupled.train.q, coupled.train.v, "std")
+    assert integrator_floor(coupled, windows, Integrator("rk4", 1), scales)["max"] < 1e-12
+    _, double = tiny_datasets["double"]
+    windows = make_windows(double.train.q, double.train.v, double.train.t, 5)
+    scales = loss_scales(double.train.q, double.train.v, "std")
+    coarse = integrator_floor(double, windows, Integrator("rk4", 1), scales)["mean"]
+    fine = integrator_floor(double, windows, Integrator("rk4", 4), scales)["mean"]
+    assert fine < coarse / 100  # RK4's error falls as h⁴: four substeps cut it by ≈ 4⁴
+
+
+def mean_window_loss(model, dataset, config):
+    windows = make_windows(dataset.train.q, dataset.train.v, dataset.train.t, config.window)
+    scales = loss_scales(dataset.train.q, dataset.train.v, config.loss_scale)
+    losses = window_losses(model, jnp.asarray(windows.q, jnp.float32), jnp.asarray(windows.v, jnp.float32),
+                           jnp.asarray(windows.times, jnp.float32), Integrator("rk4", 1),
+                           jnp.asarray(scales[0], jnp.float32), jnp.asarray(scales[1], jnp.float32))
+    return float(jnp.mean(losses))
+
+
+@pytest.mark.parametrize("name", list(models.MODELS))
+def test_short_training_lowers_the_loss(tiny_datasets, tmp_path, name):
+    _, dataset = tiny_datasets["coupled"]
+    config = TrainConfig(model=name, options={"width": 32}, steps=40, batch=8, lr=3e-3, integrator="rk4", log_every=10)
+    before = mean_window_loss(build_model(config, dataset), dataset, config)
+    result = train(dataset, config, tmp_path / name, report=lambda _: None, progress=False)
+    after = mean_window_loss(result.model, dataset, config)
+    assert after < 0.5 * before, (before, after)
+    history = [json.loads(line) for line in (tmp_path / name / "history.jsonl").read_text().splitlines()]
+    assert [h["step"] for h in history] == [10, 20, 30, 40] and all(np.isfinite(h["loss"]) for h in history)
+
+
+def test_resume_is_bit_identical_to_an_uninterrupted_run(tiny_datasets, tmp_path):
+    _, dataset = tiny_datasets["double"]
+    config = TrainConfig(model="clnn", options={"width": 16}, steps=12, batch=8, integrator="rk4", substeps=2,
+                         checkpoint_every=100, log_every=2)
+    straight = train(dataset, config, tmp_path / "straight", report=lambda _: None, progress=False)
+    train(dataset, config, tmp_path / "pieces", until=5, report=lambda _: None, progress=False)
+    resumed = train(dataset, config, tmp_path / "pieces", resume=True, report=lambda _: None, progress=False)
+    for a, b in zip(jax.tree_util.tree_leaves(eqx.filter(straight.model, eqx.is_array)),
+                    jax.tree_util.tree_leaves(eqx.filter(resumed.model, eqx.is_array))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    losses = lambda run: [json.loads(line)["loss"] for line in (tmp_path / run / "history.jsonl").read_text().splitlines()]  # noqa: E731
+    assert losses("straight") == losses("pieces")
+    loaded, header = load_run(tmp_path / "pieces", dataset)
+    assert header["step"] == 12
+    np.testing.assert_array_equal(np.asarray(loaded.mass()), np.asarray(resumed.model.mass()))
+
+
+def test_run_directory_misuse_is_refused(tiny_datasets, tmp_path):
+    path, dataset = tiny_datasets["double"]
+    config = TrainConfig(model="node", options={"width": 8}, steps=2, batch=4, integrator="rk4", log_every=1)
+    with pytest.raises(mdann.MdannError, match="nothing to resume"):
+        train(dataset, config, tmp_path / "run", resume=True, report=lambda _: None, progress=False)
+    train(dataset, config, tmp_path / "run", report=lambda _: None, progress=False)
+    with pytest.raises(mdann.MdannError, match="already holds a run"):
+        train(dataset, config, tmp_path / "run", report=lambda _: None, progress=False)
+    with pytest.raises(mdann.MdannError, match="already finished"):
+        train(dataset, config, tmp_path / "run", resume=True, report=lambda _: None, progress=False)
+    with pytest.raises(mdann.MdannError, match="different options \\(lr=0.003\\)"):
+        train(dataset, TrainConfig(**{**config.to_json(), "lr": 1e-3}), tmp_path / "run", resume=True, report=lambda _: None, progress=False)
+    _, coupled = tiny_datasets["coupled"]
+    with pytest.raises(mdann.MdannError, match="trained on double-pendulum"):
+        load_run(tmp_path / "run", coupled)
+    truncated = tmp_path / "truncated"
+    shutil.copytree(tmp_path / "run", truncated)
+    data = (truncated / "checkpoint.eqx").read_bytes()
+    (truncated / "checkpoint.eqx").write_bytes(data[: len(data) - 100])
+    with pytest.raises(mdann.MdannError, match="truncated"):
+        load_run(truncated, dataset)
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [({"steps": 0}, "steps must be a positive"), ({"batch": -1}, "batch must be a positive"), ({"lr": 0.0}, "lr must be positive"),
+     ({"dtype": "float16"}, "dtype must be one of"), ({"window": 1}, "at least 2 samples"), ({"integrator": "euler"}, "integrator must be one of")],
+)
+def test_config_validation(change, message):
+    with pytest.raises(mdann.ConfigurationError, match=message):
+        TrainConfig(**{"model": "clnn", **change})
