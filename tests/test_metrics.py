@@ -16,7 +16,7 @@ def test_truth_scores_zero(tiny_datasets):
         assert metrics[key] == {"mean": 0.0, "std": 0.0}, key
     for key in ("mse_e", "mse_e_5s"):  # the stored energy and the recomputed one differ by rounding
         assert metrics[key]["mean"] < 1e-20, key
-    assert metrics["relative_error_geomean"] == 1e-7  # the floor of the log-mean
+    np.testing.assert_allclose(metrics["relative_error_geomean"], 1e-7, rtol=1e-12)  # the floor of the log-mean
     assert metrics["max_constraint_violation"] < 1e-9
 
 
