@@ -86,3 +86,39 @@ def test_installed_entry_point_prints_no_traceback(tmp_path):
     assert result.returncode == 2
     assert result.stderr.strip() == "mdann: error: unknown system 'nope'; known systems: chain-pendulum, coupled-pendulum, double-pendulum"
     assert "Traceback" not in result.stderr
+
+
+def test_train_and_evaluate_from_the_command_line(tiny_datasets, tmp_path, capsys):
+    data, _ = tiny_datasets["double"]
+    run_dir = tmp_path / "run"
+    code, stdout, stderr = run(capsys, "train", "mdann", "--data", str(data), "--out", str(run_dir), "--steps", "4",
+                               "--batch", "8", "--integrator", "rk4", "--substeps", "2", "--option", "width=8", "--log-every", "2")
+    assert code == 0 and "mdann on double-pendulum: final loss" in stdout and "integrator floor, rk4 ×2" in stderr
+    assert [json.loads(line)["step"] for line in (run_dir / "history.jsonl").read_text().splitlines()] == [2, 4]
+    code, stdout, _ = run(capsys, "evaluate", str(run_dir), "--data", str(data), "--json")
+    metrics = json.loads(stdout)
+    assert code == 0
+    for key in ("model", "system", "n_trajectories", "mse_q", "mse_e", "max_constraint_violation", "failed_rollouts"):
+        assert key in metrics, key
+    assert metrics["model"] == "mdann" and metrics["n_trajectories"] == 3 and set(metrics["mse_q"]) == {"mean", "std"}
+    assert (run_dir / "metrics.json").exists() and (run_dir / "curves.npz").exists()
+    code, stdout, _ = run(capsys, "evaluate", str(run_dir), "--data", str(data))
+    assert code == 0 and "MSE_q (m²)" in stdout and "first 5 s" in stdout
+
+
+@pytest.mark.parametrize(
+    "arguments, message",
+    [
+        (["train", "hnn", "--data", "DATA", "--out", "RUN"], "unknown model 'hnn'"),
+        (["train", "clnn", "--data", "MISSING", "--out", "RUN"], "no dataset directory"),
+        (["train", "clnn", "--data", "DATA", "--out", "RUN", "--steps", "0"], "--steps: must be positive"),
+        (["train", "clnn", "--data", "DATA", "--out", "RUN", "--option", "depth"], "malformed --option"),
+        (["train", "clnn", "--data", "DATA", "--out", "RUN", "--resume"], "nothing to resume"),
+        (["evaluate", "RUN", "--data", "DATA"], "no checkpoint"),
+    ],
+)
+def test_train_and_evaluate_bad_input(tiny_datasets, tmp_path, capsys, arguments, message):
+    data, _ = tiny_datasets["double"]
+    arguments = [str(data) if a == "DATA" else str(tmp_path / "missing") if a == "MISSING" else str(tmp_path / "run") if a == "RUN" else a for a in arguments]
+    code, _, stderr = run(capsys, *arguments)
+    assert code == 2 and message in stderr and stderr.count("\n") == 1

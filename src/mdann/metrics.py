@@ -30,7 +30,7 @@ RELATIVE_ERROR_FLOOR = 1e-7
 
 @eqx.filter_jit
 def _rollouts(model, q0, v0, ts, integrator: Integrator):
-    return rollout_batch(model, q0, v0, ts, integrator)
+    return rollout_batch(model, q0, v0, ts, integrator, shared_steps=False)
 
 
 def predict(model: Any, q0: np.ndarray, v0: np.ndarray, ts: np.ndarray, *, chunk: int = 25):

@@ -67,9 +67,16 @@ class Integrator:
         return f"dopri5 rtol {self.rtol:g} atol {self.atol:g}"
 
 
-def rollout(model: Any, q0: Array, v0: Array, ts: Array, integrator: Integrator) -> tuple[Array, Array, Array]:
+def _max_norm(y: Any) -> Array:
+    """Largest absolute entry: under a shared step sequence, every batch member meets the tolerance."""
+    return jnp.max(jnp.stack([jnp.max(jnp.abs(leaf)) for leaf in jax.tree_util.tree_leaves(y)]))
+
+
+def rollout(
+    model: Any, q0: Array, v0: Array, ts: Array, integrator: Integrator, *, norm: Any = None
+) -> tuple[Array, Array, Array]:
     """Integrate ``model`` from ``(q0, v0)``; returns ``(q, v)`` on ``ts`` (``(T, bodies, dim)`` each)
-    and whether the solve succeeded. One initial state; batch with ``jax.vmap``."""
+    and whether the solve succeeded. One initial state; batch with ``jax.vmap`` or :func:`rollout_batch`."""
     z0 = model.encode(q0, v0)
     if integrator.method == "rk4":
         fine = jnp.linspace(ts[0], ts[-1], (ts.shape[0] - 1) * integrator.substeps + 1)
@@ -78,7 +85,8 @@ def rollout(model: Any, q0: Array, v0: Array, ts: Array, integrator: Integrator)
         dt0, max_steps = None, fine.shape[0] - 1
     else:
         solver = diffrax.Dopri5()
-        controller = diffrax.PIDController(rtol=integrator.rtol, atol=integrator.atol)
+        extra = {} if norm is None else {"norm": norm}
+        controller = diffrax.PIDController(rtol=integrator.rtol, atol=integrator.atol, **extra)
         dt0, max_steps = None, integrator.max_steps
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(model),
@@ -97,17 +105,21 @@ def rollout(model: Any, q0: Array, v0: Array, ts: Array, integrator: Integrator)
     return q, v, (sol.result == diffrax.RESULTS.successful) & finite
 
 
-def rollout_batch(model: Any, q0: Array, v0: Array, ts: Array, integrator: Integrator) -> tuple[Array, Array, Array]:
+def rollout_batch(
+    model: Any, q0: Array, v0: Array, ts: Array, integrator: Integrator, *, shared_steps: bool = True
+) -> tuple[Array, Array, Array]:
     """:func:`rollout` for a batch of initial states ``(B, bodies, dim)``; returns ``(B, T, ...)``.
 
-    With fixed-step RK4 every member takes the same steps, so the batch is integrated as one ODE
-    over the stacked state (the same arithmetic as separate solves, with one solver loop instead of
-    ``B`` masked ones); adaptive dopri5 keeps one step-size controller per member (``vmap``).
+    With ``shared_steps`` the batch is integrated as one ODE over the stacked state: fixed-step RK4
+    does exactly the arithmetic of separate solves, and adaptive dopri5 takes one step sequence
+    controlled by the worst member (max-norm), so each member meets the tolerance or better. For
+    short training windows this is 2–4× faster than separate solves (one solver loop instead of ``B``
+    masked ones; benchmarks/RESULTS.md). Long rollouts, where members' hard stretches do not line
+    up, should use ``shared_steps=False``: one step-size controller per member (``vmap``).
     """
-    if integrator.method != "rk4":
+    if not shared_steps:
         return jax.vmap(lambda a, b: rollout(model, a, b, ts, integrator))(q0, v0)
-    batched = _BatchedModel(model)
-    q, v, ok = rollout(batched, q0, v0, ts, integrator)
+    q, v, ok = rollout(_BatchedModel(model), q0, v0, ts, integrator, norm=_max_norm)
     return jnp.swapaxes(q, 0, 1), jnp.swapaxes(v, 0, 1), jnp.broadcast_to(ok, q0.shape[:1])
 
 

@@ -146,9 +146,9 @@ def window_losses(model, q: jax.Array, v: jax.Array, times, integrator: Integrat
 _compiled_window_losses = eqx.filter_jit(window_losses)
 
 
-def integrator_floor(dataset: Dataset, windows: Windows, integrator: Integrator, scales, *, chunk: int = 2000) -> dict[str, float]:
-    """The loss of the *true* dynamics pushed through ``integrator`` on every window (float64):
-    the best a training run with this integrator can do."""
+def integrator_floor(dataset: Dataset, windows: Windows, integrator: Integrator, scales, *, chunk: int = 200) -> dict[str, float]:
+    """The loss of the *true* dynamics pushed through ``integrator`` on every window (float64), in
+    batches of ``chunk`` as in training: the best a training run with this integrator can do."""
     model = true_dynamics(dataset.system)
     times = jnp.asarray(windows.times)
     values = []
@@ -179,7 +179,7 @@ def choose_integrator(
     else:
         candidates = AUTO_CANDIDATES
     for candidate in candidates:
-        floor = integrator_floor(dataset, windows, candidate, scales)
+        floor = integrator_floor(dataset, windows, candidate, scales, chunk=config.batch)
         report(
             f"integrator floor, {floor['integrator']}: mean {floor['mean']:.2e}, median {floor['median']:.2e}, "
             f"p99 {floor['p99']:.2e}, max {floor['max']:.2e}, {100 * floor['fraction_above_1e-2']:.1f}% of windows above 1e-2"
