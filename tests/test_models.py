@@ -100,3 +100,26 @@ def test_models_map_one_state_to_its_derivative_in_float32():
         derivative = model(jnp.float32(0.0), z)
         assert [d.shape for d in derivative] == [(2, 2), (2, 2)]
         assert all(d.dtype == jnp.float32 for d in derivative), name
+
+
+@pytest.mark.parametrize("per_body", [False, True])
+def test_batched_potential_equals_a_literal_sum_over_subnetworks(per_body):
+    """The batched-matmul evaluation against Eq. 11 written out with each subnetwork called one by one."""
+    system = CoupledPendulum()
+    model = make_model("mdann", system, 3, key=jax.random.PRNGKey(5), dtype=jnp.float64, normalization=(np.array([1.0, 0.0, -1.0]), 0.8),
+                       options={"per_body_nets": per_body, "inverse_scale_output": True})
+    potential = eqx.tree_at(lambda p: (p.body_weights, p.pair_weights), model.potential,
+                            (jnp.array([0.3, 0.5, 0.9]), jnp.array([0.2, -0.4, 0.7])))
+    q = jax.random.normal(jax.random.PRNGKey(6), (3, 3))
+    x = (q - jnp.array([1.0, 0.0, -1.0])) / 0.8
+    net = lambda stack, index: jax.tree_util.tree_map(lambda leaf: leaf[index], stack)  # noqa: E731
+    expected = 0.0
+    for k, alpha in enumerate(potential.scales):
+        for i in range(3):
+            u = net(potential.body_nets, (i, k) if per_body else k)
+            expected += potential.body_weights[i] * u(alpha * x[i]) / alpha
+        for p, (i, j) in enumerate(potential.pairs):
+            w = net(potential.pair_nets, (p, k) if per_body else k)
+            pair = 0.5 * (w(alpha * jnp.concatenate([x[i], x[j]])) + w(alpha * jnp.concatenate([x[j], x[i]])))
+            expected += potential.pair_weights[p] * pair / alpha
+    np.testing.assert_allclose(potential(q), expected, rtol=1e-12)

@@ -18,7 +18,7 @@ from jaxtyping import Array, Float, PRNGKeyArray
 
 from mdann.mechanics import AbstractMechanicalSystem, MechanicalSystem, SchurComplement, accelerations
 from mdann.models.base import AbstractDynamicsModel, Frozen, State
-from mdann.models.nets import MLP, ResidualSubnet
+from mdann.models.nets import ACTIVATIONS, MLP, ResidualSubnet
 
 
 class PerBodyMass(eqx.Module):
@@ -126,34 +126,59 @@ class MultiscaleModularPotential(eqx.Module):
         self.center = Frozen(jnp.asarray(center, dtype))
         self.spread = Frozen(jnp.asarray(spread, dtype))
 
-    def _scale_sum(self, nets: ResidualSubnet, inputs: Array) -> Array:
-        """``Σ_k out_k · net_k(α_k u)`` for one input ``u`` and one stack of K subnetworks."""
+    def _scale_outputs(self, nets: ResidualSubnet, inputs: Array) -> Array:
+        """Outputs of every subnetwork at every input, ``(groups, K, P)``, for ``inputs`` of shape
+        ``(groups, P, in)``: group ``g`` of stack ``g`` (per-body nets) or of the one shared stack."""
         alphas = jnp.asarray(self.scales, inputs.dtype)
-        outputs = eqx.filter_vmap(lambda net, alpha: net(alpha * inputs))(nets, alphas)
-        return jnp.sum(outputs / alphas) if self.inverse_scale_output else jnp.sum(outputs)
+        groups, k = inputs.shape[0], alphas.shape[0]
+        scaled = alphas[None, :, None, None] * inputs[:, None]  # (groups, K, P, in)
+        weights = [layer.weight for layer in nets.layers]
+        biases = [layer.bias for layer in nets.layers]
+        if not self.per_body_nets:  # one stack for all groups: fold the groups into P
+            scaled = jnp.swapaxes(scaled, 0, 1).reshape(k, -1, inputs.shape[-1])[None]
+            weights, biases = [w[None] for w in weights], [c[None] for c in biases]
+        stacks = scaled.shape[0] * k
+        flat = lambda array: array.reshape((stacks,) + array.shape[2:])  # noqa: E731
+        outputs = stacked_subnet_outputs([flat(w) for w in weights], [flat(c) for c in biases], flat(scaled), nets.activation)
+        if not self.per_body_nets:
+            return jnp.swapaxes(outputs.reshape(k, groups, -1), 0, 1)
+        return outputs.reshape(groups, k, -1)
+
+    def _scale_sum(self, nets: ResidualSubnet, inputs: Array) -> Array:
+        """``Σ_k out_k(α_k u)`` for each group and input: ``(groups, P)``."""
+        outputs = self._scale_outputs(nets, inputs)
+        if self.inverse_scale_output:
+            outputs = outputs / jnp.asarray(self.scales, outputs.dtype)[None, :, None]
+        return jnp.sum(outputs, axis=1)
 
     def __call__(self, q: Float[Array, "bodies dim"]) -> Float[Array, ""]:
         x = (q - self.center.value) / self.spread.value
-        if self.per_body_nets:
-            body_terms = eqx.filter_vmap(self._scale_sum)(self.body_nets, x)
-        else:
-            body_terms = jax.vmap(lambda xi: self._scale_sum(self.body_nets, xi))(x)
+        body_terms = self._scale_sum(self.body_nets, x[:, None, :])[:, 0]
         energy = jnp.sum(self.body_weights * body_terms)
         if not self.pairs:
             return energy
         first = jnp.asarray([i for i, _ in self.pairs])
         second = jnp.asarray([j for _, j in self.pairs])
-        forward = jnp.concatenate([x[first], x[second]], axis=-1)
-        backward = jnp.concatenate([x[second], x[first]], axis=-1)
-        if self.per_body_nets:
-            pair_terms = eqx.filter_vmap(lambda nets, a, b: 0.5 * (self._scale_sum(nets, a) + self._scale_sum(nets, b)))(
-                self.pair_nets, forward, backward
-            )
-        else:
-            pair_terms = jax.vmap(lambda a, b: 0.5 * (self._scale_sum(self.pair_nets, a) + self._scale_sum(self.pair_nets, b)))(
-                forward, backward
-            )
+        both_orders = jnp.stack(
+            [jnp.concatenate([x[first], x[second]], axis=-1), jnp.concatenate([x[second], x[first]], axis=-1)], axis=1
+        )  # (pairs, 2, 2·dim)
+        pair_terms = 0.5 * jnp.sum(self._scale_sum(self.pair_nets, both_orders), axis=-1)
         return energy + jnp.sum(self.pair_weights * pair_terms)
+
+
+def stacked_subnet_outputs(weights: list[Array], biases: list[Array], inputs: Array, activation: str) -> Array:
+    """Evaluate S residual subnetworks at once as batched matrix products.
+
+    ``weights[l]`` is ``(S, out, in)`` and ``biases[l]`` is ``(S, out)`` (layer ``l`` of each
+    :class:`ResidualSubnet`), ``inputs`` is ``(S, P, in)``; returns ``(S, P)``. Equal to calling each
+    subnetwork on each of its P inputs, 2.7× faster for MDANN's force and its double backward pass
+    than nested ``vmap`` (benchmarks/RESULTS.md).
+    """
+    act = ACTIVATIONS[activation]
+    h = act(jnp.einsum("soi,spi->spo", weights[0], inputs) + biases[0][:, None, :])
+    for weight, bias in zip(weights[1:-1], biases[1:-1]):
+        h = h + act(jnp.einsum("soi,spi->spo", weight, h) + bias[:, None, :])
+    return jnp.einsum("si,spi->sp", weights[-1][:, 0, :], h) + biases[-1][:, :1]
 
 
 class ConstrainedLagrangian(AbstractDynamicsModel):
