@@ -122,3 +122,15 @@ def test_train_and_evaluate_bad_input(tiny_datasets, tmp_path, capsys, arguments
     arguments = [str(data) if a == "DATA" else str(tmp_path / "missing") if a == "MISSING" else str(tmp_path / "run") if a == "RUN" else a for a in arguments]
     code, _, stderr = run(capsys, *arguments)
     assert code == 2 and message in stderr and stderr.count("\n") == 1
+
+
+def test_several_seeds_train_together_and_evaluate_across_seeds(tiny_datasets, tmp_path, capsys):
+    data, _ = tiny_datasets["coupled"]
+    run_dir = tmp_path / "seeds"
+    code, _, stderr = run(capsys, "train", "node", "--data", str(data), "--out", str(run_dir), "--steps", "2", "--batch", "4",
+                          "--integrator", "rk4", "--option", "width=8", "--seeds", "2", "--seed", "5")
+    assert code == 0 and "× 2 seeds at once" in stderr
+    code, stdout, _ = run(capsys, "evaluate", str(run_dir), "--data", str(data), "--json")
+    metrics = json.loads(stdout)
+    assert code == 0 and metrics["seeds"] == [5, 6] and len(metrics["per_seed"]) == 2
+    assert set(metrics["mse_q_across_seeds"]) == {"mean", "std"}

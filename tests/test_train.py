@@ -117,3 +117,18 @@ def test_run_directory_misuse_is_refused(tiny_datasets, tmp_path):
 def test_config_validation(change, message):
     with pytest.raises(mdann.ConfigurationError, match=message):
         TrainConfig(**{"model": "clnn", **change})
+
+
+def test_seeds_trained_at_once_equal_separate_runs(tiny_datasets, tmp_path):
+    _, dataset = tiny_datasets["coupled"]
+    common = dict(model="clnn", options={"width": 8}, steps=6, batch=8, integrator="rk4", log_every=3)
+    together = train(dataset, TrainConfig(**common, seed=3, seeds=2), tmp_path / "both", report=lambda _: None, progress=False)
+    from mdann.train import unstack_models
+
+    for index, one in enumerate(unstack_models(together.model, 2)):
+        alone = train(dataset, TrainConfig(**common, seed=3 + index), tmp_path / f"seed{index}", report=lambda _: None, progress=False)
+        for a, b in zip(jax.tree_util.tree_leaves(eqx.filter(one, eqx.is_inexact_array)),
+                        jax.tree_util.tree_leaves(eqx.filter(alone.model, eqx.is_inexact_array))):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-4, atol=2e-6)
+    history = [json.loads(line) for line in (tmp_path / "both" / "history.jsonl").read_text().splitlines()]
+    assert len(history[-1]["seed_losses"]) == 2

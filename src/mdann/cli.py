@@ -100,6 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--steps", type=_positive_int, default=8000, help="optimizer steps (default 8000)")
     train.add_argument("--batch", type=_positive_int, default=200, help="windows per step (default 200)")
     train.add_argument("--seed", type=_non_negative_int, default=0, help="model seed (default 0)")
+    train.add_argument("--seeds", type=_positive_int, default=1, help="train seeds SEED..SEED+K-1 at once with jax.vmap (default 1)")
     train.add_argument("--lr", type=_positive_float, default=3e-3, help="peak learning rate (default 3e-3)")
     train.add_argument("--weight-decay", type=float, default=1e-4, help="AdamW weight decay (default 1e-4)")
     train.add_argument("--optimizer", choices=["adamw", "adam"], default="adamw")
@@ -218,6 +219,7 @@ def command_train(args: argparse.Namespace) -> int:
         integrator=args.integrator,
         substeps=args.substeps,
         seed=args.seed,
+        seeds=args.seeds,
         checkpoint_every=args.checkpoint_every,
         log_every=args.log_every,
     )
@@ -234,12 +236,16 @@ def command_train(args: argparse.Namespace) -> int:
 def command_evaluate(args: argparse.Namespace) -> int:
     from mdann import _io
     from mdann.data import load_dataset
-    from mdann.metrics import evaluate
-    from mdann.train import load_run
+    from mdann.metrics import across_seeds, evaluate
+    from mdann.train import load_run, unstack_models
 
     dataset = load_dataset(args.data)
     model, header = load_run(args.run, dataset)
-    metrics, curves = evaluate(model, dataset, model_name=header["config"]["model"])
+    seeds = header["config"].get("seeds", 1)
+    per_seed = [evaluate(one, dataset, model_name=header["config"]["model"]) for one in unstack_models(model, seeds)]
+    metrics, curves = per_seed[0]
+    if seeds > 1:
+        metrics = {**metrics, **across_seeds([m for m, _ in per_seed], header["config"]["seed"])}
     metrics["run"] = str(args.run)
     metrics["trained_steps"] = header["step"]
     _io.atomic_write_json(args.run / "metrics.json", metrics)

@@ -135,3 +135,20 @@ def evaluate(model: Any, dataset: Dataset, *, model_name: str = "model") -> tupl
         true_mass = np.asarray(dataset.system.mass)
         metrics["mass_ratios"] = {"learned": (learned / learned[0]).tolist(), "true": (true_mass / true_mass[0]).tolist()}
     return metrics, scored["curves"]
+
+
+def across_seeds(per_seed: list[dict[str, Any]], first_seed: int) -> dict[str, Any]:
+    """Table entries of several seeds: mean ± std across seeds of each seed's trajectory-mean, and
+    the pooled failure counts. The trajectory-level entries of the result are those of the first seed."""
+    keys = ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s")
+    summary: dict[str, Any] = {
+        "seeds": [first_seed + i for i in range(len(per_seed))],
+        "failed_rollouts": int(sum(m["failed_rollouts"] for m in per_seed)),
+        "fallback_rollouts": int(sum(m["fallback_rollouts"] for m in per_seed)),
+        "max_constraint_violation": float(max(m["max_constraint_violation"] for m in per_seed)),
+    }
+    for key in keys:
+        means = np.array([m[key]["mean"] for m in per_seed])
+        summary[f"{key}_across_seeds"] = _mean_std(means)
+    summary["per_seed"] = [{key: m[key] for key in keys} for m in per_seed]
+    return summary

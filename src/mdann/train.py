@@ -43,6 +43,10 @@ AUTO_CANDIDATES = (Integrator("rk4", 1), Integrator("rk4", 2), Integrator("rk4",
 class TrainConfig:
     """Everything that determines a training run; recorded in every checkpoint.
 
+    ``seeds > 1`` trains the models of seeds ``seed, seed + 1, ...`` at once, vectorized with
+    ``jax.vmap`` (each with its own initialization and batch order, as if trained separately); their
+    parameters are stacked along a leading axis.
+
     ``integrator="auto"`` measures the integrator floor of each candidate (RK4 with 1, 2, 4, 8
     substeps, then dopri5) and takes the first whose mean floor is at most ``floor_target`` and whose
     worst window is at most ``1000 × floor_target``.
@@ -63,11 +67,12 @@ class TrainConfig:
     substeps: int = 1
     floor_target: float = 1e-7
     seed: int = 0
+    seeds: int = 1
     checkpoint_every: int = 500
     log_every: int = 10
 
     def __post_init__(self) -> None:
-        for name in ("steps", "batch", "window", "substeps", "checkpoint_every", "log_every"):
+        for name in ("steps", "batch", "window", "substeps", "seeds", "checkpoint_every", "log_every"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
                 raise ConfigurationError(f"{name.replace('_', '-')} must be a positive integer, got {value!r}")
@@ -195,16 +200,31 @@ def choose_integrator(
 
 
 def build_model(config: TrainConfig, dataset: Dataset) -> AbstractDynamicsModel:
-    """The freshly initialized model of ``config`` for ``dataset`` (deterministic in ``config.seed``)."""
-    return make_model(
-        config.model,
-        dataset.system,
-        dataset.train.q.shape[-1],
-        key=jax.random.PRNGKey(config.seed),
-        dtype=DTYPES[config.dtype],
-        normalization=position_normalization(dataset.train.q),
-        options=config.options,
-    )
+    """The freshly initialized model of ``config`` for ``dataset`` (deterministic in ``config.seed``);
+    with ``config.seeds > 1`` the models of all seeds, stacked along a leading axis."""
+
+    def build(key):
+        return make_model(
+            config.model,
+            dataset.system,
+            dataset.train.q.shape[-1],
+            key=key,
+            dtype=DTYPES[config.dtype],
+            normalization=position_normalization(dataset.train.q),
+            options=config.options,
+        )
+
+    if config.seeds == 1:
+        return build(jax.random.PRNGKey(config.seed))
+    keys = jnp.stack([jax.random.PRNGKey(config.seed + i) for i in range(config.seeds)])
+    return eqx.filter_vmap(build)(keys)
+
+
+def unstack_models(model: AbstractDynamicsModel, seeds: int) -> list[AbstractDynamicsModel]:
+    """The ``seeds`` models of a stacked (vectorized) model, one per seed."""
+    if seeds == 1:
+        return [model]
+    return [jax.tree_util.tree_map(lambda leaf, i=i: leaf[i] if eqx.is_array(leaf) else leaf, model) for i in range(seeds)]
 
 
 def build_schedule(config: TrainConfig) -> optax.Schedule:
@@ -221,6 +241,11 @@ def build_optimizer(config: TrainConfig) -> optax.GradientTransformation:
     return optax.chain(optax.clip_by_global_norm(config.clip), core) if config.clip > 0 else core
 
 
+def init_optimizer_state(optimizer: optax.GradientTransformation, params, seeds: int):
+    """The optimizer state of (stacked, when ``seeds > 1``) parameters."""
+    return optimizer.init(params) if seeds == 1 else eqx.filter_vmap(optimizer.init)(params)
+
+
 def batch_indices(seed: int, step: int, count: int, batch: int) -> np.ndarray:
     """Windows of optimizer step ``step``: epoch-wise permutations, a pure function of (seed, step),
     so that a resumed run sees exactly the batches an uninterrupted one would."""
@@ -231,10 +256,10 @@ def batch_indices(seed: int, step: int, count: int, batch: int) -> np.ndarray:
     return permutation[position * batch : (position + 1) * batch]
 
 
-def make_step(optimizer: optax.GradientTransformation, integrator: Integrator):
-    """One compiled optimizer step: loss, gradient, clipped AdamW update."""
+def make_step(optimizer: optax.GradientTransformation, integrator: Integrator, seeds: int = 1):
+    """One compiled optimizer step: loss, gradient, clipped AdamW update (vectorized over stacked
+    models, optimizer states and batches when ``seeds > 1``)."""
 
-    @eqx.filter_jit
     def step(params, static, opt_state, q, v, times, scale_q, scale_v):
         def loss_fn(p):
             model = eqx.combine(p, static)
@@ -244,7 +269,9 @@ def make_step(optimizer: optax.GradientTransformation, integrator: Integrator):
         updates, opt_state = optimizer.update(grads, opt_state, params)
         return eqx.apply_updates(params, updates), opt_state, loss, optax.tree.norm(grads)
 
-    return step
+    if seeds > 1:
+        step = eqx.filter_vmap(step, in_axes=(0, 0, 0, 0, 0, None, None, None))
+    return eqx.filter_jit(step)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -355,7 +382,7 @@ def train(
     model = build_model(config, dataset)
     params, static = eqx.partition(model, trainable_mask(model))
     optimizer = build_optimizer(config)
-    opt_state = optimizer.init(params)
+    opt_state = init_optimizer_state(optimizer, params, config.seeds)
     start = 0
     if resume:
         header = read_checkpoint_header(checkpoint_path)
@@ -378,11 +405,16 @@ def train(
         report(f"resuming {config.model} from step {start} of {config.steps}")
     else:
         integrator, floor = choose_integrator(config, dataset, windows, scales, report)
-    report(f"{config.model}: {parameter_count(model)} parameters, {windows.count} windows of {config.window}, training with {integrator.describe()}")
+    seeds_note = f" × {config.seeds} seeds at once" if config.seeds > 1 else ""
+    report(
+        f"{config.model}: {parameter_count(model) // config.seeds} parameters{seeds_note}, {windows.count} windows of "
+        f"{config.window}, training with {integrator.describe()}"
+    )
 
     history_path = out / HISTORY
     _io.atomic_write_bytes(history_path, "".join(line + "\n" for line in _read_history(history_path, start)).encode())
-    step_fn = make_step(optimizer, integrator)
+    step_fn = make_step(optimizer, integrator, config.seeds)
+    seed_list = [config.seed + i for i in range(config.seeds)]
     window_q = jnp.asarray(windows.q, dtype)
     window_v = jnp.asarray(windows.v, dtype)
     times = jnp.asarray(windows.times, dtype)
@@ -400,20 +432,25 @@ def train(
     ) as bar:
         stop = config.steps if until is None else min(until, config.steps)
         for step in range(start, stop):
-            index = jnp.asarray(batch_indices(config.seed, step, windows.count, config.batch))
+            index = jnp.asarray(np.stack([batch_indices(s, step, windows.count, config.batch) for s in seed_list]))
+            if config.seeds == 1:
+                index = index[0]
             params, opt_state, loss, grad_norm = step_fn(
                 params, static, opt_state, window_q[index], window_v[index], times, scale_q, scale_v
             )
             done = step + 1
             if done % config.log_every == 0 or done == config.steps:
-                value = float(loss)
+                seed_losses = np.atleast_1d(np.asarray(loss, dtype=np.float64))
+                value = float(seed_losses.mean())
                 if not math.isfinite(value):
                     raise MdannError(
                         f"the loss became non-finite at step {done}; lower --lr or choose a finer integrator "
                         f"(last checkpoint kept in {checkpoint_path})"
                     )
-                record = {"step": done, "loss": value, "grad_norm": float(grad_norm), "lr": float(build_schedule(config)(step)),
+                record = {"step": done, "loss": value, "grad_norm": float(np.mean(grad_norm)), "lr": float(build_schedule(config)(step)),
                           "seconds": round(time.perf_counter() - started, 3)}
+                if config.seeds > 1:
+                    record["seed_losses"] = seed_losses.tolist()
                 history.write(json.dumps(record) + "\n")
                 history.flush()
                 bar.set_postfix(loss=f"{value:.3e}")
@@ -427,8 +464,8 @@ def train(
         "system": dataset.metadata["system"],
         "steps": config.steps,
         "completed_steps": stop,
-        "final_loss": float(loss),
-        "parameters": parameter_count(model),
+        "final_loss": float(np.mean(np.asarray(loss))),
+        "parameters": parameter_count(model) // config.seeds,
         "integrator": integrator.describe(),
         "integrator_floor": floor,
         "seconds": wall,
@@ -452,9 +489,9 @@ def load_run(run: str | Path, dataset: Dataset) -> tuple[AbstractDynamicsModel, 
     config = TrainConfig(**header["config"])
     model = build_model(config, dataset)
     params, _ = eqx.partition(model, trainable_mask(model))
-    opt_state = build_optimizer(config).init(params)
+    opt_state = init_optimizer_state(build_optimizer(config), params, config.seeds)
     header, model, _ = load_checkpoint(path, model, opt_state)
     return model, header
 
 
-__all__ = ["TrainConfig", "TrainResult", "Windows", "integrator_floor", "load_run", "make_windows", "train"]
+__all__ = ["TrainConfig", "TrainResult", "Windows", "integrator_floor", "load_run", "make_windows", "train", "unstack_models"]
