@@ -97,7 +97,7 @@ def test_models_map_one_state_to_its_derivative_in_float32():
     for name in models.MODELS:
         model = make_model(name, system, 2, key=jax.random.PRNGKey(0), normalization=(np.zeros(2), 1.0), options={"width": "16"})
         z = model.encode(q[0].astype(jnp.float32), v[0].astype(jnp.float32))
-        derivative = model(jnp.float32(0.0), z)
+        derivative = eqx.filter_jit(model)(jnp.float32(0.0), z)
         assert [d.shape for d in derivative] == [(2, 2), (2, 2)]
         assert all(d.dtype == jnp.float32 for d in derivative), name
 

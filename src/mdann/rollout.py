@@ -18,6 +18,7 @@ import numpy as np
 from jaxtyping import Array
 
 from mdann.errors import ConfigurationError
+from mdann.simulate import solve_on_grid
 
 METHODS = ("rk4", "dopri5")
 
@@ -88,21 +89,10 @@ def rollout(
         extra = {} if norm is None else {"norm": norm}
         controller = diffrax.PIDController(rtol=integrator.rtol, atol=integrator.atol, **extra)
         dt0, max_steps = None, integrator.max_steps
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(model),
-        solver,
-        t0=ts[0],
-        t1=ts[-1],
-        dt0=dt0,
-        y0=z0,
-        saveat=diffrax.SaveAt(ts=ts),
-        stepsize_controller=controller,
-        max_steps=max_steps,
-        throw=False,
-    )
-    q, v = jax.vmap(lambda *z: model.decode(z))(*sol.ys)
+    ys, result, _ = solve_on_grid(model, None, z0, ts, solver, controller, max_steps, dt0)
+    q, v = jax.vmap(lambda *z: model.decode(z))(*ys)
     finite = jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(v))
-    return q, v, (sol.result == diffrax.RESULTS.successful) & finite
+    return q, v, (result == diffrax.RESULTS.successful) & finite
 
 
 def rollout_batch(

@@ -106,7 +106,7 @@ def _controller(rtol: float, atol: float, solver: diffrax.AbstractSolver):
     return diffrax.ConstantStepSize()
 
 
-def _solve_on_grid(
+def solve_on_grid(
     field: Callable[[Array, Any, Any], Any],
     args: Any,
     y0: Any,
@@ -116,7 +116,8 @@ def _solve_on_grid(
     max_steps: int,
     dt0: float | None,
 ):
-    """One Diffrax solve saved on ``ts``; never throws (the caller inspects ``result``)."""
+    """One Diffrax solve of ``dy/dt = field(t, y, args)`` saved on ``ts``; returns ``(ys, result,
+    num_steps)`` and never throws (the caller inspects ``result``)."""
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(field),
         solver,
@@ -142,7 +143,7 @@ def _mechanical_field(t, y, args):
 @eqx.filter_jit
 def _simulate_batch(system, kkt, stabilization, q0, v0, ts, solver, controller, max_steps, dt0):
     def one(q_init, v_init):
-        return _solve_on_grid(
+        return solve_on_grid(
             _mechanical_field, (system, kkt, stabilization), (q_init, v_init), ts, solver, controller, max_steps, dt0
         )
 
@@ -261,7 +262,7 @@ def simulate(
 
 @eqx.filter_jit
 def _integrate(field, args, y0, ts, solver, controller, max_steps, dt0):
-    return _solve_on_grid(field, args, y0, ts, solver, controller, max_steps, dt0)
+    return solve_on_grid(field, args, y0, ts, solver, controller, max_steps, dt0)
 
 
 def integrate(
