@@ -353,6 +353,24 @@ def _read_history(path: Path, up_to_step: int) -> list[str]:
     return kept
 
 
+def _resume_state(config: TrainConfig, dataset: Dataset, checkpoint_path: Path, model, opt_state):
+    """Model, optimizer state, integrator, floor and step of the checkpoint to resume, after checking
+    that it belongs to this configuration and dataset and is not finished."""
+    header = read_checkpoint_header(checkpoint_path)
+    differing = [
+        name for name, value in config.to_json().items() if name not in BOOKKEEPING and header["config"].get(name) != value
+    ]
+    if differing:
+        recorded = ", ".join(f"{name}={header['config'].get(name)!r}" for name in differing)
+        raise MdannError(f"{checkpoint_path} was written with different options ({recorded}); resume with the same options")
+    if header["dataset_fingerprint"] != dataset.fingerprint:
+        raise MdannError(f"{checkpoint_path} was trained on a different dataset (fingerprint differs)")
+    if header["step"] >= config.steps:
+        raise MdannError(f"the run in {checkpoint_path.parent} is already finished ({header['step']} of {config.steps} steps)")
+    header, model, opt_state = load_checkpoint(checkpoint_path, model, opt_state)
+    return model, opt_state, Integrator(**header["integrator"]), header["integrator_floor"], header["step"]
+
+
 def train(
     dataset: Dataset,
     config: TrainConfig,
@@ -383,28 +401,13 @@ def train(
     params, static = eqx.partition(model, trainable_mask(model))
     optimizer = build_optimizer(config)
     opt_state = init_optimizer_state(optimizer, params, config.seeds)
-    start = 0
     if resume:
-        header = read_checkpoint_header(checkpoint_path)
-        differing = [
-            name for name, value in config.to_json().items()
-            if name not in BOOKKEEPING and header["config"].get(name) != value
-        ]
-        if differing:
-            recorded = ", ".join(f"{name}={header['config'].get(name)!r}" for name in differing)
-            raise MdannError(f"{checkpoint_path} was written with different options ({recorded}); resume with the same options")
-        if header["dataset_fingerprint"] != dataset.fingerprint:
-            raise MdannError(f"{checkpoint_path} was trained on a different dataset (fingerprint differs)")
-        if header["step"] >= config.steps:
-            raise MdannError(f"the run in {out} is already finished ({header['step']} of {config.steps} steps)")
-        header, model, opt_state = load_checkpoint(checkpoint_path, model, opt_state)
+        model, opt_state, integrator, floor, start = _resume_state(config, dataset, checkpoint_path, model, opt_state)
         params, static = eqx.partition(model, trainable_mask(model))
-        integrator = Integrator(**header["integrator"])
-        floor = header["integrator_floor"]
-        start = header["step"]
         report(f"resuming {config.model} from step {start} of {config.steps}")
     else:
         integrator, floor = choose_integrator(config, dataset, windows, scales, report)
+        start = 0
     seeds_note = f" × {config.seeds} seeds at once" if config.seeds > 1 else ""
     report(
         f"{config.model}: {parameter_count(model) // config.seeds} parameters{seeds_note}, {windows.count} windows of "
