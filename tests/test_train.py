@@ -132,3 +132,13 @@ def test_seeds_trained_at_once_equal_separate_runs(tiny_datasets, tmp_path):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-4, atol=2e-6)
     history = [json.loads(line) for line in (tmp_path / "both" / "history.jsonl").read_text().splitlines()]
     assert len(history[-1]["seed_losses"]) == 2
+
+
+def test_float64_training_keeps_float64_parameters(tiny_datasets, tmp_path):
+    _, dataset = tiny_datasets["double"]
+    config = TrainConfig(model="clnn", options={"width": 8}, steps=2, batch=4, integrator="rk4", dtype="float64", log_every=1)
+    result = train(dataset, config, tmp_path / "f64", report=lambda _: None, progress=False)
+    dtypes = {leaf.dtype for leaf in jax.tree_util.tree_leaves(eqx.filter(result.model, eqx.is_inexact_array))}
+    assert dtypes == {jnp.dtype("float64")}
+    default = build_model(TrainConfig(model="clnn", options={"width": 8}), dataset)
+    assert {leaf.dtype for leaf in jax.tree_util.tree_leaves(eqx.filter(default, eqx.is_inexact_array))} == {jnp.dtype("float32")}
