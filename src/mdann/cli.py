@@ -59,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     from mdann.simulate import SOLVERS
     from mdann.systems import SYSTEMS
 
-    parser = _Parser(prog="mdann", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="mdann", description="Learn, simulate and control constrained mechanical systems (MDANN).")
     parser.add_argument("--debug", action="store_true", help="show full tracebacks")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
@@ -69,7 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Generate the paper's data protocol for SYSTEM and print its conservation summary.",
     )
     simulate.add_argument("system", metavar="SYSTEM", help=f"one of: {', '.join(SYSTEMS)}")
-    simulate.add_argument("--out", required=True, type=Path, help="output directory")
+    simulate.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory")
     simulate.add_argument("--param", action="append", metavar="NAME=VALUE", help="system parameter, e.g. m2=200 (repeatable)")
     simulate.add_argument("--n-train", type=_positive_int, default=100, help="training trajectories (default 100)")
     simulate.add_argument("--n-test", type=_positive_int, default=100, help="test trajectories (default 100)")
@@ -94,8 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Train MODEL on the windows of DIR's training trajectories; checkpoints and history go to RUN.",
     )
     train.add_argument("model", metavar="MODEL", help=f"one of: {', '.join(MODELS)}")
-    train.add_argument("--data", required=True, type=Path, help="dataset directory (from `mdann simulate`)")
-    train.add_argument("--out", required=True, type=Path, help="run directory")
+    train.add_argument("--data", required=True, type=Path, metavar="DIR", help="dataset directory (from `mdann simulate`)")
+    train.add_argument("--out", required=True, type=Path, metavar="RUN", help="run directory")
     train.add_argument("--steps", type=_positive_int, default=8000, help="optimizer steps (default 8000)")
     train.add_argument("--batch", type=_positive_int, default=200, help="windows per step (default 200)")
     train.add_argument("--seed", type=_non_negative_int, default=0, help="model seed (default 0)")
@@ -120,7 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Evaluate the run RUN on DIR's test trajectories (dopri5, float64).",
     )
     evaluate.add_argument("run", metavar="RUN", type=Path, help="run directory (from `mdann train`)")
-    evaluate.add_argument("--data", required=True, type=Path, help="dataset directory")
+    evaluate.add_argument("--data", required=True, type=Path, metavar="DIR", help="dataset directory")
     evaluate.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     return parser
 
