@@ -134,3 +134,11 @@ def test_several_seeds_train_together_and_evaluate_across_seeds(tiny_datasets, t
     metrics = json.loads(stdout)
     assert code == 0 and metrics["seeds"] == [5, 6] and len(metrics["per_seed"]) == 2
     assert set(metrics["mse_q_across_seeds"]) == {"mean", "std"}
+
+
+def test_solver_giving_up_names_the_dataset_trajectory(tmp_path, capsys):
+    code, _, stderr = run(capsys, "simulate", "double-pendulum", "--out", str(tmp_path / "x"), "--n-train", "3", "--n-test", "2",
+                          "--t-train", "0.5", "--t-test", "1", "--max-steps", "5")
+    assert code == 2 and stderr.count("\n") == 1
+    assert "ground truth failed for trajectory 0 of the split with seed 0 after t = " in stderr and "--max-steps (now 5)" in stderr
+    assert not (tmp_path / "x" / "dataset.json").exists()

@@ -80,6 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--solver", choices=list(SOLVERS), default=None, help="ODE solver (default dopri8)")
     simulate.add_argument("--rtol", type=_positive_float, default=None, help="relative tolerance (default 1e-10)")
     simulate.add_argument("--atol", type=_positive_float, default=None, help="absolute tolerance (default 1e-12)")
+    simulate.add_argument("--max-steps", type=_positive_int, default=1_000_000, help="solver step budget per segment (default 1e6)")
     simulate.add_argument(
         "--paper-tolerances", action="store_true", help="the paper's dopri5 at rtol 1e-6 / atol 1e-9 instead of the tight default"
     )
@@ -129,7 +130,8 @@ def _dataset_config(args: argparse.Namespace):
     from mdann.data import DatasetConfig
 
     common = dict(
-        n_train=args.n_train, n_test=args.n_test, t_train=args.t_train, t_test=args.t_test, dt=args.dt, seed=args.seed
+        n_train=args.n_train, n_test=args.n_test, t_train=args.t_train, t_test=args.t_test, dt=args.dt, seed=args.seed,
+        max_steps=args.max_steps,
     )
     config = DatasetConfig.paper_tolerances(**common) if args.paper_tolerances else DatasetConfig(**common)
     overrides = {

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mdann import _io
-from mdann.errors import ConfigurationError, DatasetError
+from mdann.errors import ConfigurationError, DatasetError, SimulationError
 from mdann.mechanics import choose_kkt_solver, kinetic_energy, velocity_constraint
 from mdann.simulate import PAPER_ATOL, PAPER_RTOL, SOLVERS, require_float64, simulate
 from mdann.systems import AbstractBenchmarkSystem, make_system
@@ -185,11 +185,19 @@ def generate_split(
         v = jnp.concatenate([v0[start:stop], jnp.repeat(v0[stop - 1 : stop], pad, axis=0)])
         pieces_q, pieces_v = [np.asarray(q)[:, None]], [np.asarray(v)[:, None]]
         for segment in range(steps // segment_steps):
-            solution = simulate(
-                system, q, v, segment * segment_steps * config.dt + segment_grid,
-                solver=config.solver, rtol=config.rtol, atol=config.atol, max_steps=config.max_steps, kkt=kkt,
-                initial_tolerance=1e-8 if segment == 0 else None,
-            )
+            try:
+                solution = simulate(
+                    system, q, v, segment * segment_steps * config.dt + segment_grid,
+                    solver=config.solver, rtol=config.rtol, atol=config.atol, max_steps=config.max_steps, kkt=kkt,
+                    initial_tolerance=1e-8 if segment == 0 else None,
+                )
+            except SimulationError as error:
+                raise SimulationError(
+                    f"ground truth failed for trajectory {start + error.trajectory} of the split with seed {seed} "
+                    f"after t = {error.time:.6g} s: {error.reason}. Raise --max-steps (now {config.max_steps}) or "
+                    "loosen --rtol/--atol",
+                    trajectory=start + error.trajectory, time=error.time, reason=error.reason,
+                ) from None
             pieces_q.append(np.asarray(solution.q[:, 1:]))
             pieces_v.append(np.asarray(solution.v[:, 1:]))
             q, v = solution.q[:, -1], solution.v[:, -1]

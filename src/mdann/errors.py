@@ -21,7 +21,17 @@ class ConstraintViolationError(MdannError, ValueError):
 
 
 class SimulationError(MdannError, RuntimeError):
-    """The integrator gave up: step budget exhausted, step size collapsed, or the state went non-finite."""
+    """The integrator gave up: step budget exhausted, step size collapsed, or the state went non-finite.
+
+    ``trajectory`` (index in the batch), ``time`` (last time reached) and ``reason`` are kept for
+    callers that re-word the message, for example with the trajectory's index in a whole dataset.
+    """
+
+    def __init__(self, message: str, *, trajectory: int | None = None, time: float | None = None, reason: str | None = None):
+        super().__init__(message)
+        self.trajectory = trajectory
+        self.time = time
+        self.reason = reason
 
 
 class DatasetError(MdannError, ValueError):

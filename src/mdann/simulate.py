@@ -184,7 +184,10 @@ def _raise_on_failure(result, ys, ts: Array, max_steps: int) -> None:
     raise SimulationError(
         f"integration failed for trajectory {index} ({bad.size} of {failed.size} failed) after t = {last_good:.6g} "
         f"of [{grid[0]:g}, {grid[-1]:g}]: {reason}. Raise max_steps (now {max_steps}), loosen rtol/atol, "
-        "or check the system and initial state (a singular constraint Jacobian or an exploding force)."
+        "or check the system and initial state (a singular constraint Jacobian or an exploding force).",
+        trajectory=index,
+        time=float(last_good),
+        reason=reason,
     )
 
 
