@@ -61,3 +61,19 @@ def test_failed_rollouts_are_counted_not_dropped(tiny_datasets):
     assert metrics["failed_rollouts"] == dataset.test.q.shape[0]
     assert metrics["flagged_trajectories"] == list(range(dataset.test.q.shape[0]))
     assert metrics["mse_q"]["mean"] == float("inf")
+
+
+def test_failed_scores_are_written_as_strict_json_nulls(tiny_datasets, tmp_path):
+    import json
+
+    from mdann import _io
+
+    _, dataset = tiny_datasets["double"]
+    metrics, _ = evaluate(Exploding(), dataset)
+    _io.atomic_write_json(tmp_path / "metrics.json", metrics)
+
+    def refuse(constant):
+        raise ValueError(constant)
+
+    written = json.loads((tmp_path / "metrics.json").read_text(), parse_constant=refuse)
+    assert written["mse_q"]["mean"] is None and written["failed_rollouts"] == dataset.test.q.shape[0]

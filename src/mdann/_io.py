@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -34,9 +35,26 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         os.close(directory)
 
 
+def json_safe(payload: Any) -> Any:
+    """``payload`` with every non-finite float replaced by ``None``: strict JSON has no NaN or
+    Infinity (a failed rollout's ``inf`` score is written as ``null``, beside its failure count)."""
+    if isinstance(payload, float):
+        return payload if math.isfinite(payload) else None
+    if isinstance(payload, dict):
+        return {key: json_safe(value) for key, value in payload.items()}
+    if isinstance(payload, (list, tuple)):
+        return [json_safe(value) for value in payload]
+    return payload
+
+
+def json_text(payload: Any, **options: Any) -> str:
+    """Strict JSON text of ``payload`` (see :func:`json_safe`)."""
+    return json.dumps(json_safe(payload), allow_nan=False, **options)
+
+
 def atomic_write_json(path: str | os.PathLike, payload: Any) -> None:
-    """Atomically write ``payload`` as indented JSON."""
-    atomic_write_bytes(path, (json.dumps(payload, indent=2, sort_keys=False) + "\n").encode())
+    """Atomically write ``payload`` as indented, strict JSON."""
+    atomic_write_bytes(path, (json_text(payload, indent=2) + "\n").encode())
 
 
 def npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:

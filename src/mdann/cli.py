@@ -7,7 +7,6 @@ with exit status 2; ``--debug`` shows the traceback instead.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from collections.abc import Sequence
@@ -146,7 +145,9 @@ def _dataset_config(args: argparse.Namespace):
 
 def _print_summary(metadata: dict[str, Any], out: Path, reused: bool, as_json: bool) -> None:
     if as_json:
-        print(json.dumps({"directory": str(out), "reused": reused, **{k: metadata[k] for k in ("system", "config", "summary")}}))
+        from mdann import _io
+
+        print(_io.json_text({"directory": str(out), "reused": reused, **{k: metadata[k] for k in ("system", "config", "summary")}}))
         return
     system = metadata["system"]
     config = metadata["config"]
@@ -253,7 +254,7 @@ def command_evaluate(args: argparse.Namespace) -> int:
     _io.atomic_write_bytes(args.run / "curves.npz", _io.npz_bytes(curves))
     if args.json:
         printable = {k: v for k, v in metrics.items() if k != "per_trajectory"}
-        print(json.dumps(printable))
+        print(_io.json_text(printable))
         return 0
     print(f"{metrics['model']} on {metrics['system']} ({metrics['n_trajectories']} test trajectories, {metrics['integrator']})")
     print(f"{'metric':<28}{'full horizon':>28}{'first 5 s':>28}")

@@ -296,7 +296,7 @@ def _header(config: TrainConfig, dataset: Dataset, step: int, integrator: Integr
 def save_checkpoint(path: Path, header: dict[str, Any], model, opt_state) -> None:
     """Header line (JSON) + Equinox leaves of ``(model, opt_state)``, written atomically."""
     buffer = io.BytesIO()
-    buffer.write((json.dumps(header) + "\n").encode())
+    buffer.write((_io.json_text(header) + "\n").encode())
     eqx.tree_serialise_leaves(buffer, (model, opt_state))
     _io.atomic_write_bytes(path, buffer.getvalue())
 
