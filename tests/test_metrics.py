@@ -1,6 +1,5 @@
 """Metrics against analytic values, and honest accounting of failed rollouts."""
 
-import jax.numpy as jnp
 import numpy as np
 
 from mdann.metrics import evaluate, score
