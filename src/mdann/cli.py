@@ -7,6 +7,7 @@ with exit status 2; ``--debug`` shows the traceback instead.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -135,11 +136,7 @@ def _dataset_config(args: argparse.Namespace):
     overrides = {
         name: value for name, value in (("solver", args.solver), ("rtol", args.rtol), ("atol", args.atol)) if value is not None
     }
-    if overrides:
-        import dataclasses
-
-        config = dataclasses.replace(config, **overrides)
-    return config
+    return dataclasses.replace(config, **overrides) if overrides else config
 
 
 def _print_summary(metadata: dict[str, Any], out: Path, reused: bool, as_json: bool) -> None:
@@ -205,25 +202,8 @@ def command_train(args: argparse.Namespace) -> int:
 
     model_options(args.model)  # unknown model names fail before the dataset is read
     dataset = load_dataset(args.data)
-    config = TrainConfig(
-        model=args.model,
-        options=_params.parse_assignments(args.option, "--option"),
-        steps=args.steps,
-        batch=args.batch,
-        lr=args.lr,
-        weight_decay=args.weight_decay,
-        optimizer=args.optimizer,
-        clip=args.clip,
-        window=args.window,
-        loss_scale=args.loss_scale,
-        dtype=args.dtype,
-        integrator=args.integrator,
-        substeps=args.substeps,
-        seed=args.seed,
-        seeds=args.seeds,
-        checkpoint_every=args.checkpoint_every,
-        log_every=args.log_every,
-    )
+    given = {field.name: getattr(args, field.name) for field in dataclasses.fields(TrainConfig) if hasattr(args, field.name)}
+    config = TrainConfig(**{**given, "options": _params.parse_assignments(args.option, "--option")})
     report = lambda line: print(line, file=sys.stderr)  # noqa: E731
     result = train(dataset, config, args.out, resume=args.resume, report=report)
     summary = result.summary

@@ -189,10 +189,9 @@ def choose_integrator(
             f"integrator floor, {floor['integrator']}: mean {floor['mean']:.2e}, median {floor['median']:.2e}, "
             f"p99 {floor['p99']:.2e}, max {floor['max']:.2e}, {100 * floor['fraction_above_1e-2']:.1f}% of windows above 1e-2"
         )
-        acceptable = floor["mean"] <= config.floor_target and floor["max"] <= 1000 * config.floor_target
-        if acceptable or len(candidates) == 1:
-            return candidate, floor
-    return candidate, floor
+        if floor["mean"] <= config.floor_target and floor["max"] <= 1000 * config.floor_target:
+            break
+    return candidate, floor  # the first acceptable one, else the last (finest) candidate
 
 
 # --------------------------------------------------------------------------------------------------

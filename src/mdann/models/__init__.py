@@ -35,7 +35,9 @@ from mdann.models.lagrangian import (
 
 
 def _system_shape(system: AbstractMechanicalSystem, dim: int) -> tuple[int, int]:
-    return int(np.shape(system.mass)[0]), dim
+    """``(bodies, dim)`` of ``system``, whose mass is per-body ``(bodies,)`` or full ``(bodies·dim)²``."""
+    mass_shape = np.shape(system.mass)
+    return (int(mass_shape[0]) if len(mass_shape) == 1 else int(mass_shape[0]) // dim), dim
 
 
 def build_node(system, dim, *, key, dtype, normalization=None, width: int = 256, depth: int = 3):
