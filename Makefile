@@ -14,10 +14,10 @@ $(STAMP): pyproject.toml constraints.txt
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/mdann simulate double-pendulum --out data/double-pendulum
+	$(BIN)/mdann reproduce table2 --preset quick --out results/quick
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 clean:
-	rm -rf $(VENV) data build src/*.egg-info
+	rm -rf $(VENV) data results/quick results/smoke build src/*.egg-info

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from mdann.errors import ConfigurationError, DatasetError, MdannError
+from mdann.errors import ConfigurationError, MdannError
 
 EXIT_USER_ERROR = 2
 
@@ -122,6 +122,50 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("run", metavar="RUN", type=Path, help="run directory (from `mdann train`)")
     evaluate.add_argument("--data", required=True, type=Path, metavar="DIR", help="dataset directory")
     evaluate.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+
+    from mdann.reproduce import EXPERIMENTS, PRESETS
+
+    reproduce = commands.add_parser(
+        "reproduce",
+        help="run the paper's experiments: datasets, all four methods, evaluation, report and figures",
+        description=(
+            "Reproduce EXPERIMENT (table1, table2, stiffness or all) with the budget of --preset into DIR: "
+            "report.md, results.json, figures/. Run the same command again to resume an interrupted reproduction."
+        ),
+    )
+    reproduce.add_argument("experiment", metavar="EXPERIMENT", nargs="+", help=f"one or more of: {', '.join((*EXPERIMENTS, 'all'))}")
+    reproduce.add_argument(
+        "--preset", default="quick", metavar="PRESET",
+        help="; ".join(f"{p.name}: {p.description}" for p in PRESETS.values()) + " (default quick)",
+    )
+    reproduce.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory")
+    reproduce.add_argument("--seeds", type=_positive_int, default=1, help="model seeds per method, trained at once (default 1)")
+    reproduce.add_argument(
+        "--models", default=None, metavar="M1,M2", help="comma-separated subset of the methods (default: all four)"
+    )
+    reproduce.add_argument("--workers", type=_positive_int, default=None, help="worker processes (default: min(2, CPU cores))")
+    reproduce.add_argument("--json", action="store_true", help="print results.json instead of the tables")
+
+    mast = commands.add_parser(
+        "mast",
+        help="deploy the scissor mast at 0.3 m/s: the control force by exact inverse dynamics",
+        description=(
+            "Deploy the scissor mast of --units units from 10° to full extension with its top rising at 0.3 m/s; "
+            "print the deployment summary (heights, time, speed error, constraint violations) and, with --out, "
+            "write the figures (u(t), heights and speeds per level, violations, the 3D mast, a GIF)."
+        ),
+    )
+    mast.add_argument("--units", type=_positive_int, default=5, help="scissor units n (default 5)")
+    mast.add_argument("--control", choices=["exact"], default="exact", help="exact inverse dynamics (default)")
+    mast.add_argument("--consistent-mass", action="store_true", help="consistent bar mass matrix instead of lumped masses")
+    mast.add_argument("--theta0", type=_positive_float, default=10.0, help="initial rod angle to the horizontal, degrees (default 10)")
+    mast.add_argument("--dt", type=_positive_float, default=0.1, help="output spacing in s (default 0.1)")
+    mast.add_argument("--rtol", type=_positive_float, default=1e-12, help="relative tolerance (default 1e-12)")
+    mast.add_argument("--atol", type=_positive_float, default=1e-14, help="absolute tolerance (default 1e-14)")
+    mast.add_argument("--baumgarte", type=_positive_float, default=None, metavar="RATE",
+                      help="Baumgarte stabilization with alpha = beta = RATE (1/s); default none")
+    mast.add_argument("--out", type=Path, default=None, metavar="DIR", help="write deployment.json and the figures here")
+    mast.add_argument("--json", action="store_true", help="print the summary, with the sampled t and u, as one JSON object")
     return parser
 
 
@@ -164,33 +208,17 @@ def _print_summary(metadata: dict[str, Any], out: Path, reused: bool, as_json: b
 
 
 def command_simulate(args: argparse.Namespace) -> int:
-    from mdann.data import generate_dataset, load_dataset, read_sidecar, save_dataset
+    from tqdm import tqdm
+
+    from mdann.data import ensure_dataset
     from mdann.systems import make_system, parse_assignments
 
     system = make_system(args.system, parse_assignments(args.param))
     config = _dataset_config(args)
-    out: Path = args.out
-    if (out / "dataset.json").exists():
-        existing = read_sidecar(out)
-        same = existing.get("system") == {"name": system.name, "parameters": system.parameters()} and existing.get(
-            "config"
-        ) == config.to_json()
-        if same:
-            dataset = load_dataset(out)
-            _print_summary(dataset.metadata, out, reused=True, as_json=args.json)
-            return 0
-        if not args.overwrite:
-            raise DatasetError(f"{out} already holds a different dataset; choose another --out or pass --overwrite")
-    if out.exists() and not out.is_dir():
-        raise ConfigurationError(f"--out {out} exists and is not a directory")
-
-    from tqdm import tqdm
-
     total = config.n_train + config.n_test
-    with tqdm(total=total, desc=f"simulating {system.name}", unit="traj", disable=None, file=sys.stderr) as bar:
-        dataset = generate_dataset(system, config, progress=bar.update)
-    save_dataset(dataset, out)
-    _print_summary(dataset.metadata, out, reused=False, as_json=args.json)
+    with tqdm(total=total, desc=f"simulating {system.name}", unit="traj", disable=None, file=sys.stderr, leave=False) as bar:
+        dataset, reused = ensure_dataset(system, config, args.out, overwrite=args.overwrite, progress=bar.update)
+    _print_summary(dataset.metadata, args.out, reused=reused, as_json=args.json)
     return 0
 
 
@@ -217,20 +245,9 @@ def command_train(args: argparse.Namespace) -> int:
 def command_evaluate(args: argparse.Namespace) -> int:
     from mdann import _io
     from mdann.data import load_dataset
-    from mdann.metrics import across_seeds, evaluate
-    from mdann.train import load_run, unstack_models
+    from mdann.metrics import evaluate_run
 
-    dataset = load_dataset(args.data)
-    model, header = load_run(args.run, dataset)
-    seeds = header["config"].get("seeds", 1)
-    per_seed = [evaluate(one, dataset, model_name=header["config"]["model"]) for one in unstack_models(model, seeds)]
-    metrics, curves = per_seed[0]
-    if seeds > 1:
-        metrics = {**metrics, **across_seeds([m for m, _ in per_seed], header["config"]["seed"])}
-    metrics["run"] = str(args.run)
-    metrics["trained_steps"] = header["step"]
-    _io.atomic_write_json(args.run / "metrics.json", metrics)
-    _io.atomic_write_bytes(args.run / "curves.npz", _io.npz_bytes(curves))
+    metrics = evaluate_run(args.run, load_dataset(args.data))
     if args.json:
         printable = {k: v for k, v in metrics.items() if k != "per_trajectory"}
         print(_io.json_text(printable))
@@ -247,6 +264,102 @@ def command_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _print_results(results: dict[str, Any], names: list[str]) -> None:
+    from mdann.figures import LABELS
+    from mdann.reproduce import EXPERIMENTS, MODEL_ORDER
+
+    def cell(stats: dict[str, Any] | None) -> str:
+        return "—" if not stats or stats.get("mean") is None else f"{stats['mean']:.2e} ± {stats['std']:.1e}"
+
+    for name in names:
+        table = results.get(name, {})
+        print(f"\n{EXPERIMENTS[name].title}")
+        if name == "stiffness":
+            masses = sorted({float(m) for by_mass in table.values() for m in by_mass})
+            print(f"{'MSE_E (J²) by m2':<16}" + "".join(f"{LABELS[m]:>22}" for m in MODEL_ORDER if m in table))
+            for mass in masses:
+                print(f"{mass:<16g}" + "".join(f"{cell(table[m].get(f'{mass:g}', {}).get('mse_e')):>22}" for m in MODEL_ORDER if m in table))
+            continue
+        print(f"{'method':<13}{'MSE_q ours':>22}{'MSE_q paper':>22}{'MSE_E ours':>22}{'MSE_E paper':>22}")
+        for model in MODEL_ORDER:
+            entry = table.get(model)
+            if entry is None:
+                print(f"{LABELS[model]:<13}{'failed':>22}")
+                continue
+            reported = entry.get("paper", {})
+            print(
+                f"{LABELS[model]:<13}{cell(entry.get('mse_q')):>22}{cell(reported.get('mse_q')):>22}"
+                f"{cell(entry.get('mse_e')):>22}{cell(reported.get('mse_e')):>22}"
+            )
+
+
+def command_reproduce(args: argparse.Namespace) -> int:
+    import shlex
+
+    from mdann import _io
+    from mdann.reproduce import reproduce, resolve_experiments
+
+    names = resolve_experiments(args.experiment)
+    command = "mdann " + " ".join(shlex.quote(part) for part in sys.argv[1:]) if sys.argv[1:] else None
+    say = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
+    models = [m.strip() for m in args.models.split(",") if m.strip()] if args.models else None
+    results = reproduce(
+        names, args.preset, args.out, seeds=args.seeds, models=models, workers=args.workers, say=say, command=command
+    )
+    if args.json:
+        print(_io.json_text(results))
+        return 0
+    _print_results(results, names)
+    print(f"\nreport: {args.out / 'report.md'}; results: {args.out / 'results.json'}; figures: {args.out / 'figures'}")
+    return 0
+
+
+def command_mast(args: argparse.Namespace) -> int:
+    from mdann import _io
+    from mdann.control import exact_inverse_dynamics
+    from mdann.mechanics import Baumgarte
+    from mdann.systems.mast import ScissorMast
+
+    mast = ScissorMast(args.units, consistent_mass=args.consistent_mass, theta0_degrees=args.theta0)
+    stabilization = None if args.baumgarte is None else Baumgarte(args.baumgarte, args.baumgarte)
+    deployment = exact_inverse_dynamics(mast, dt=args.dt, rtol=args.rtol, atol=args.atol, stabilization=stabilization)
+    summary = deployment.summary()
+    if args.out is not None:
+        from mdann import figures
+
+        args.out.mkdir(parents=True, exist_ok=True)
+        _io.atomic_write_json(args.out / "deployment.json", summary)
+        figures.mast_deployment_figure(deployment, args.out / "deployment.png")
+        figures.mast_shape_figure(deployment, args.out / "mast_3d.png")
+        figures.mast_animation(deployment, args.out / "deployment.gif")
+    if args.json:
+        print(_io.json_text(summary))
+        return 0
+    print(
+        f"scissor mast, {mast.units} units ({summary['coordinates']} coordinates, {summary['constraint_rows']} constraint rows, "
+        f"{summary['mass_model']} mass): {args.control} control, {summary['solver']}, {summary['kkt']} "
+        f"({summary['independent_rows']} rows)"
+    )
+    rows = [
+        ("extended height (m)", summary["max_height"], summary["extended_height_analytic"]),
+        ("deployment time (s)", summary["deployment_time"], summary["deployment_time_analytic"]),
+        ("u(0), u(T) (N)", f"{deployment.u[0]:.3f}, {deployment.u[-1]:.3f}", ""),
+        ("max speed error (m/s)", summary["max_speed_error"], ""),
+        ("max |Φ| (all rows)", summary["max_constraint_error"], ""),
+        ("max |Φ̇| (all rows)", summary["max_velocity_constraint_error"], ""),
+        ("max |Φ̈| (all rows)", summary["max_acceleration_constraint_error"], ""),
+    ]
+    if "max_abs_u_error_closed_form" in summary:
+        rows.append(("max |u − closed form| (N)", summary["max_abs_u_error_closed_form"], ""))
+    print(f"{'':<28}{'mdann':>20}{'analytic':>20}")
+    for label, ours, analytic in rows:
+        def text(value):
+            return f"{value:.10g}" if isinstance(value, float) and abs(value) >= 1e-3 else (f"{value:.2e}" if isinstance(value, float) else str(value))
+        print(f"{label:<28}{text(ours):>20}{text(analytic):>20}")
+    print(f"wall time {summary['wall_seconds']:.2f} s" + (f"; figures in {args.out}" if args.out else ""))
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     arguments = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in arguments
@@ -255,7 +368,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         from mdann import runtime
 
         runtime.configure()
-        handlers = {"simulate": command_simulate, "train": command_train, "evaluate": command_evaluate}
+        runtime.interrupt_on_termination()
+        handlers = {
+            "simulate": command_simulate,
+            "train": command_train,
+            "evaluate": command_evaluate,
+            "reproduce": command_reproduce,
+            "mast": command_mast,
+        }
         return handlers[args.command](args)
     except MdannError as error:
         if debug:

@@ -369,6 +369,39 @@ def _load_split(root: Path, split: str, entry: dict[str, Any], config: DatasetCo
     return Trajectories(**arrays)
 
 
+def holds_dataset(directory: str | Path, system: AbstractBenchmarkSystem, config: DatasetConfig) -> bool:
+    """Whether ``directory`` holds a dataset of this system and protocol (by its sidecar); a directory
+    that holds a *different* dataset raises :class:`DatasetError` unless it is to be overwritten."""
+    root = Path(directory)
+    if not (root / "dataset.json").exists():
+        return False
+    existing = read_sidecar(root)
+    wanted = {"name": system.name, "parameters": system.parameters()}
+    return existing.get("system") == wanted and existing.get("config") == config.to_json()
+
+
+def ensure_dataset(
+    system: AbstractBenchmarkSystem,
+    config: DatasetConfig,
+    directory: str | Path,
+    *,
+    overwrite: bool = False,
+    progress: Callable[[int], None] | None = None,
+) -> tuple[Dataset, bool]:
+    """The dataset of ``system`` and ``config`` in ``directory``: reused (validated) when the sidecar
+    matches, else generated and saved. Returns ``(dataset, reused)``. A directory that holds a
+    different dataset is replaced only with ``overwrite``."""
+    root = Path(directory)
+    if holds_dataset(root, system, config):
+        return load_dataset(root), True
+    if (root / "dataset.json").exists() and not overwrite:
+        raise DatasetError(f"{root} already holds a different dataset; choose another --out or pass --overwrite")
+    if root.exists() and not root.is_dir():
+        raise ConfigurationError(f"{root} exists and is not a directory")
+    save_dataset(generate_dataset(system, config, progress=progress), root)
+    return load_dataset(root), False  # as a later reader will see it (sidecar with file hashes)
+
+
 def load_dataset(directory: str | Path) -> Dataset:
     """Read and validate a dataset: sidecar, hashes, shapes, dtypes, finiteness, system parameters."""
     root = Path(directory)

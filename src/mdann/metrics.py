@@ -9,6 +9,7 @@ to RK4 at Δt/4 and is flagged; one that fails both is counted as failed and sco
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import equinox as eqx
@@ -16,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mdann import _io
 from mdann.data import Dataset, Trajectories
 from mdann.mechanics import AbstractMechanicalSystem
 from mdann.models import ConstrainedLagrangian, cast_floating
@@ -119,6 +121,8 @@ def evaluate(model: Any, dataset: Dataset, *, model_name: str = "model") -> tupl
     truth = dataset.test
     q_hat, v_hat, status = predict(model, truth.q[:, 0], truth.v[:, 0], truth.t)
     scored = score(dataset.system, truth, q_hat, v_hat)
+    scored["curves"]["example_q"] = q_hat[0]
+    scored["curves"]["example_v"] = v_hat[0]
     metrics = {
         "model": model_name,
         "system": dataset.metadata["system"]["name"],
@@ -152,3 +156,27 @@ def across_seeds(per_seed: list[dict[str, Any]], first_seed: int) -> dict[str, A
         summary[f"{key}_across_seeds"] = _mean_std(means)
     summary["per_seed"] = [{key: m[key] for key in keys} for m in per_seed]
     return summary
+
+
+METRICS_FILE = "metrics.json"
+CURVES_FILE = "curves.npz"
+
+
+def evaluate_run(run: str | Path, dataset: Dataset) -> dict[str, Any]:
+    """Evaluate the last checkpoint of run directory ``run`` on ``dataset`` (every seed of a
+    ``--seeds`` run) and write ``metrics.json`` and ``curves.npz`` (of the first seed) into it."""
+    from mdann.train import load_run, unstack_models
+
+    run = Path(run)
+    model, header = load_run(run, dataset)
+    seeds = header["config"].get("seeds", 1)
+    per_seed = [evaluate(one, dataset, model_name=header["config"]["model"]) for one in unstack_models(model, seeds)]
+    metrics, curves = per_seed[0]
+    if seeds > 1:
+        metrics = {**metrics, **across_seeds([m for m, _ in per_seed], header["config"]["seed"])}
+    metrics["run"] = str(run)
+    metrics["trained_steps"] = header["step"]
+    metrics["dataset_fingerprint"] = dataset.fingerprint
+    _io.atomic_write_bytes(run / CURVES_FILE, _io.npz_bytes(curves))
+    _io.atomic_write_json(run / METRICS_FILE, metrics)
+    return metrics

@@ -35,3 +35,17 @@ def configure(*, float64: bool = True, persistent_cache: bool = True) -> None:
         return  # an unwritable cache location only costs compile time
     jax.config.update("jax_compilation_cache_dir", str(directory))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
+def interrupt_on_termination() -> None:
+    """Treat SIGTERM (``kill``, a batch scheduler's stop) like Ctrl-C, and restore Ctrl-C in a
+    process started in the background (where shells ignore SIGINT): a training then writes its
+    checkpoint before it exits."""
+    import signal
+
+    signal.signal(signal.SIGTERM, _interrupt)
+    signal.signal(signal.SIGINT, signal.default_int_handler)

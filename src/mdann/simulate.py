@@ -17,6 +17,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 from jaxtyping import Array, ArrayLike, Float
 
 from mdann.errors import ConfigurationError, SimulationError
@@ -71,6 +72,7 @@ class Solution:
     num_steps: Array
     kkt: AbstractKKTSolver
     result: Any = dataclasses.field(repr=False, default=None)
+    event_time: float | None = None
 
 
 def validate_time_grid(ts: ArrayLike) -> Array:
@@ -115,9 +117,14 @@ def solve_on_grid(
     controller: diffrax.AbstractStepSizeController,
     max_steps: int,
     dt0: float | None,
+    event: Callable[[Array, Any, Any], Array] | None = None,
 ):
     """One Diffrax solve of ``dy/dt = field(t, y, args)`` saved on ``ts``; returns ``(ys, result,
-    num_steps)`` and never throws (the caller inspects ``result``)."""
+    num_steps)`` and never throws (the caller inspects ``result``).
+
+    With ``event(t, y, args)`` (a real function), the solve stops where it changes sign (located by
+    Newton's method) and the state at that time is saved right after the grid samples before it
+    (the remaining entries of ``ys`` are ``inf``); the saved times are then returned as a fourth value."""
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(field),
         solver,
@@ -126,12 +133,17 @@ def solve_on_grid(
         dt0=dt0,
         y0=y0,
         args=args,
-        saveat=diffrax.SaveAt(ts=ts),
+        saveat=diffrax.SaveAt(ts=ts, t1=event is not None),
         stepsize_controller=controller,
         max_steps=max_steps,
         throw=False,
+        event=None if event is None else diffrax.Event(
+            lambda t, y, args, **kwargs: event(t, y, args), optx.Newton(rtol=1e-14, atol=1e-14)
+        ),
     )
-    return sol.ys, sol.result, sol.stats["num_steps"]
+    if event is None:
+        return sol.ys, sol.result, sol.stats["num_steps"]
+    return sol.ys, sol.result, sol.stats["num_steps"], sol.ts
 
 
 def _mechanical_field(t, y, args):
@@ -148,6 +160,23 @@ def _simulate_batch(system, kkt, stabilization, q0, v0, ts, solver, controller, 
         )
 
     return jax.vmap(one)(q0, v0)
+
+
+@eqx.filter_jit
+def _simulate_until_event(system, kkt, stabilization, q0, v0, ts, solver, controller, max_steps, dt0, event):
+    def condition(t, y, args):
+        return event(y[0], y[1], t)
+
+    return solve_on_grid(
+        _mechanical_field, (system, kkt, stabilization), (q0, v0), ts, solver, controller, max_steps, dt0, condition
+    )
+
+
+def _truncate_at_event(saved_times: Array, ys) -> tuple[Array, Array, Array]:
+    """The saved samples up to the event: the grid before it, then the state at the event."""
+    count = int(np.sum(np.isfinite(np.asarray(saved_times))))
+    q, v = ys
+    return saved_times[:count], q[:count], v[:count]
 
 
 def _validate_states(system: AbstractMechanicalSystem, q0: Array, v0: Array) -> None:
@@ -205,6 +234,7 @@ def simulate(
     kkt: AbstractKKTSolver | str = "auto",
     stabilization: Baumgarte | None = None,
     initial_tolerance: float | None = 1e-8,
+    event: Callable[[Array, Array, Array], Array] | None = None,
 ) -> Solution:
     """Integrate the constrained equations of motion from ``(q0, v0)`` and save on the grid ``ts``.
 
@@ -221,6 +251,10 @@ def simulate(
         kkt: the KKT solver, or ``"auto"``: Schur complement, or an independent row subset when the
             constraint Jacobian at the first state is rank-deficient (redundant constraints).
         stabilization: optional :class:`~mdann.mechanics.Baumgarte` stabilization.
+        event: optional ``(q, v, t) ↦ real`` for one initial state: integration stops where it
+            changes sign (the time is located by a root find and stored in ``Solution.event_time``);
+            the solution holds the grid samples before the event and then the state at the event.
+            Reaching ``ts[-1]`` first is a :class:`SimulationError`.
 
     Raises:
         ConfigurationError: bad shapes, grid, tolerances or solver name; float64 not enabled.
@@ -252,6 +286,8 @@ def simulate(
     controller = _controller(rtol, atol, diffrax_solver)
     if not isinstance(diffrax_solver, diffrax.AbstractAdaptiveSolver) and dt0 is None:
         raise ConfigurationError("a fixed-step solver needs dt0")
+    if event is not None:
+        return _simulate_with_event(system, kkt, stabilization, q0, v0, grid, diffrax_solver, controller, max_steps, dt0, event)
     ys, result, num_steps = _simulate_batch(
         system, kkt, stabilization, q_batch, v_batch, grid, diffrax_solver, controller, max_steps, dt0
     )
@@ -261,6 +297,29 @@ def simulate(
     if not batched:
         q, v, num_steps, result = jax.tree_util.tree_map(lambda x: x[0], (q, v, num_steps, result))
     return Solution(t=grid, q=q, v=v, num_steps=num_steps, kkt=kkt, result=result)
+
+
+def _simulate_with_event(system, kkt, stabilization, q0, v0, grid, solver, controller, max_steps, dt0, event) -> Solution:
+    if q0.ndim != 2:
+        raise ConfigurationError("simulate with an event takes one initial state (bodies, dim), not a batch")
+    ys, result, num_steps, saved_times = _simulate_until_event(
+        system, kkt, stabilization, q0, v0, grid, solver, controller, max_steps, dt0, event
+    )
+    if not is_concrete(saved_times):
+        raise ConfigurationError("simulate with an event needs concrete values (it cannot run under jax transforms)")
+    if bool(result != diffrax.RESULTS.event_occurred):
+        if bool(result == diffrax.RESULTS.successful):
+            raise SimulationError(
+                f"the event did not occur before t = {float(grid[-1]):g}; extend the time grid",
+                trajectory=0, time=float(grid[-1]), reason="no event",
+            )
+        reason = diffrax.RESULTS[result]
+        raise SimulationError(
+            f"integration failed before the event: {reason}. Raise max_steps (now {max_steps}) or loosen rtol/atol.",
+            trajectory=0, time=float("nan"), reason=str(reason),
+        )
+    t, q, v = _truncate_at_event(saved_times, ys)
+    return Solution(t=t, q=q, v=v, num_steps=num_steps, kkt=kkt, result=result, event_time=float(t[-1]))
 
 
 @eqx.filter_jit

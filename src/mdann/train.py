@@ -422,44 +422,56 @@ def train(
     times = jnp.asarray(windows.times, dtype)
     scale_q, scale_v = jnp.asarray(scales[0], dtype), jnp.asarray(scales[1], dtype)
 
-    def checkpoint(step: int) -> None:
+    def checkpoint(step: int, params, opt_state) -> None:
         save_checkpoint(checkpoint_path, _header(config, dataset, step, integrator, floor), eqx.combine(params, static), opt_state)
 
     from tqdm import tqdm
 
-    started = time.perf_counter()
+    started = first_step = time.perf_counter()
     loss = grad_norm = jnp.nan
     with history_path.open("a") as history, tqdm(
         total=config.steps, initial=start, desc=f"training {config.model}", unit="step", disable=None if progress else True
     ) as bar:
         stop = config.steps if until is None else min(until, config.steps)
-        for step in range(start, stop):
-            index = jnp.asarray(np.stack([batch_indices(s, step, windows.count, config.batch) for s in seed_list]))
-            if config.seeds == 1:
-                index = index[0]
-            params, opt_state, loss, grad_norm = step_fn(
-                params, static, opt_state, window_q[index], window_v[index], times, scale_q, scale_v
-            )
-            done = step + 1
-            if done % config.log_every == 0 or done == config.steps:
-                seed_losses = np.atleast_1d(np.asarray(loss, dtype=np.float64))
-                value = float(seed_losses.mean())
-                if not math.isfinite(value):
-                    raise MdannError(
-                        f"the loss became non-finite at step {done}; lower --lr or choose a finer integrator "
-                        f"(last checkpoint kept in {checkpoint_path})"
-                    )
-                record = {"step": done, "loss": value, "grad_norm": float(np.mean(grad_norm)), "lr": float(build_schedule(config)(step)),
-                          "seconds": round(time.perf_counter() - started, 3)}
-                if config.seeds > 1:
-                    record["seed_losses"] = seed_losses.tolist()
-                history.write(json.dumps(record) + "\n")
-                history.flush()
-                bar.set_postfix(loss=f"{value:.3e}")
-            bar.update(1)
-            if done % config.checkpoint_every == 0 or done in (config.steps, stop):
-                checkpoint(done)
+        state = (start, params, opt_state)  # (steps done, parameters, optimizer state), replaced as one object
+        try:
+            for step in range(start, stop):
+                index = jnp.asarray(np.stack([batch_indices(s, step, windows.count, config.batch) for s in seed_list]))
+                if config.seeds == 1:
+                    index = index[0]
+                new_params, new_opt_state, loss, grad_norm = step_fn(
+                    state[1], static, state[2], window_q[index], window_v[index], times, scale_q, scale_v
+                )
+                state = (step + 1, new_params, new_opt_state)  # an interrupt sees the old or the new state, never a mix
+                done = step + 1
+                if step == start:
+                    jax.block_until_ready(loss)
+                    first_step = time.perf_counter()  # the first step includes compilation
+                if done % config.log_every == 0 or done == config.steps:
+                    seed_losses = np.atleast_1d(np.asarray(loss, dtype=np.float64))
+                    value = float(seed_losses.mean())
+                    if not math.isfinite(value):
+                        raise MdannError(
+                            f"the loss became non-finite at step {done}; lower --lr or choose a finer integrator "
+                            f"(last checkpoint kept in {checkpoint_path})"
+                        )
+                    record = {"step": done, "loss": value, "grad_norm": float(np.mean(grad_norm)), "lr": float(build_schedule(config)(step)),
+                              "seconds": round(time.perf_counter() - started, 3)}
+                    if config.seeds > 1:
+                        record["seed_losses"] = seed_losses.tolist()
+                    history.write(json.dumps(record) + "\n")
+                    history.flush()
+                    bar.set_postfix(loss=f"{value:.3e}")
+                bar.update(1)
+                if done % config.checkpoint_every == 0 or done in (config.steps, stop):
+                    checkpoint(*state)
+        except KeyboardInterrupt:
+            if state[0] > start:
+                checkpoint(*state)
+                report(f"interrupted: step {state[0]} checkpointed in {checkpoint_path}; continue with --resume")
+            raise
     wall = time.perf_counter() - started
+    _, params, opt_state = state
     model = eqx.combine(params, static)
     summary = {
         "model": config.model,
@@ -471,7 +483,8 @@ def train(
         "integrator": integrator.describe(),
         "integrator_floor": floor,
         "seconds": wall,
-        "seconds_per_step": wall / max(config.steps - start, 1),
+        "first_step_seconds": first_step - started,
+        "seconds_per_step": (started + wall - first_step) / (stop - start - 1) if stop - start > 1 else wall,
         "config": config.to_json(),
         "dataset_fingerprint": dataset.fingerprint,
     }

@@ -1,0 +1,262 @@
+"""The paper's figures as PNG files (matplotlib, no display needed).
+
+- :func:`trajectory_figure`: ground truth beside each method on one test trajectory (paper Fig. 3, 5);
+- :func:`accumulated_error_figure`: accumulated and instantaneous MSE of position and energy over
+  time on log axes (Fig. 4, 6);
+- :func:`stiffness_figure`: box plots of per-trajectory MSE_E (and MSE_q) against m2 (Fig. 7).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+LABELS = {"node": "NODE", "mechanics-nn": "MechanicsNN", "clnn": "CLNN", "mdann": "MDANN", "truth": "ground truth"}
+COLORS = {"node": "tab:orange", "mechanics-nn": "tab:green", "clnn": "tab:blue", "mdann": "tab:red", "truth": "black"}
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(figure, path: Path) -> None:
+    import io
+
+    from mdann import _io
+
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=130, bbox_inches="tight")
+    _io.atomic_write_bytes(path, buffer.getvalue())
+
+
+def trajectory_figure(
+    t: np.ndarray, truth_q: np.ndarray, predictions: Mapping[str, np.ndarray], path: Path, *, title: str, path_horizon: float = 5.0
+) -> None:
+    """Top row: the bobs' paths in the vertical plane over the first ``path_horizon`` seconds, truth
+    and each method (truth repeated in grey under each method). Bottom row: the last bob's height over
+    the whole horizon, truth against the method. ``truth_q``/predictions: ``(samples, bodies, dim)``."""
+    plt = _pyplot()
+    methods = list(predictions)
+    columns = 1 + len(methods)
+    figure, axes = plt.subplots(2, columns, figsize=(3.2 * columns, 6.4), squeeze=False)
+    vertical = truth_q.shape[-1] - 1
+    short = t <= path_horizon + 1e-9
+    lows, highs = truth_q[short].min(axis=(0, 1)), truth_q[short].max(axis=(0, 1))
+    margin = 0.15 * (highs - lows).max()
+    markers = ("o", "s", "^", "D", "v")
+
+    def paths(axis, q, color, alpha, label_bodies):
+        for body in range(q.shape[1]):
+            axis.plot(q[short, body, 0], q[short, body, vertical], color=color, alpha=alpha, lw=0.9,
+                      marker=markers[body % len(markers)], markevery=max(1, int(short.sum()) // 8), ms=3,
+                      label=f"bob {body + 1}" if label_bodies else None)
+
+    for column, name in enumerate(["truth", *methods]):
+        axis = axes[0, column]
+        if name != "truth":
+            paths(axis, truth_q, "0.75", 1.0, False)
+        q = truth_q if name == "truth" else np.asarray(predictions[name])
+        paths(axis, np.clip(q, lows - 10 * margin, highs + 10 * margin), COLORS.get(name, "tab:purple"), 0.9, column == 0)
+        axis.set_xlim(lows[0] - margin, highs[0] + margin)
+        axis.set_ylim(lows[vertical] - margin, highs[vertical] + margin)
+        axis.set_title(f"{LABELS.get(name, name)} (first {path_horizon:g} s)", fontsize=9)
+        axis.set_xlabel("x (m)")
+        axis.set_ylabel(f"{'z' if vertical == 2 else 'y'} (m)")
+        axis.set_aspect("equal", adjustable="box")
+        if column == 0:
+            axis.legend(fontsize=7, loc="best")
+        lower = axes[1, column]
+        lower.plot(t, truth_q[:, -1, vertical], color="black", lw=0.8, label="ground truth")
+        if name != "truth":
+            lower.plot(t, np.clip(q[:, -1, vertical], lows[vertical] - 10 * margin, highs[vertical] + 10 * margin),
+                       color=COLORS.get(name, "tab:purple"), lw=0.8, alpha=0.9, label=LABELS.get(name, name))
+        lower.set_ylim(lows[vertical] - margin, highs[vertical] + margin)
+        lower.set_xlabel("t (s)")
+        lower.set_ylabel(f"bob {truth_q.shape[1]} height (m)")
+        lower.legend(fontsize=7, loc="lower left")
+    figure.suptitle(title, fontsize=11)
+    figure.tight_layout()
+    _save(figure, path)
+    plt.close(figure)
+
+
+def accumulated_error_figure(curves: Mapping[str, Mapping[str, np.ndarray]], path: Path, *, title: str) -> None:
+    """Accumulated MSE ``A(t) = mean_{t' ≤ t} ē(t')`` (solid; ``A(15 s)`` is the table value) and the
+    instantaneous mean ``ē(t)`` (faint), position and energy, log y-axis."""
+    plt = _pyplot()
+    figure, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for axis, key, unit in ((axes[0], "q", "position MSE (m²)"), (axes[1], "e", "energy MSE (J²)")):
+        for name, curve in curves.items():
+            color = COLORS.get(name, "tab:purple")
+            t = np.asarray(curve["t"])
+            instantaneous = np.where(np.asarray(curve[f"mse_{key}"]) > 0, curve[f"mse_{key}"], np.nan)
+            accumulated = np.where(np.asarray(curve[f"accumulated_mse_{key}"]) > 0, curve[f"accumulated_mse_{key}"], np.nan)
+            axis.plot(t, instantaneous, color=color, lw=0.6, alpha=0.3)
+            axis.plot(t, accumulated, color=color, lw=1.6, label=LABELS.get(name, name))
+        axis.set_yscale("log")
+        axis.set_xlabel("t (s)")
+        axis.set_ylabel(unit)
+        axis.grid(True, which="major", alpha=0.3)
+    axes[0].legend(title="accumulated (solid), instantaneous (faint)", fontsize=8, title_fontsize=8)
+    figure.suptitle(title, fontsize=11)
+    figure.tight_layout()
+    _save(figure, path)
+    plt.close(figure)
+
+
+def stiffness_figure(per_trajectory: Mapping[str, Mapping[float, Mapping[str, list[float]]]], path: Path, *, title: str) -> None:
+    """Box plots over test trajectories of MSE_E (left) and MSE_q (right), grouped by m2, one box
+    per method; log y-axis. ``per_trajectory[method][m2] = {"mse_e": [...], "mse_q": [...]}``."""
+    plt = _pyplot()
+    methods = list(per_trajectory)
+    masses = sorted({m for by_mass in per_trajectory.values() for m in by_mass})
+    figure, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    width = 0.8 / max(len(methods), 1)
+    for axis, key, unit in ((axes[0], "mse_e", "MSE_E per test trajectory (J²)"), (axes[1], "mse_q", "MSE_q per test trajectory (m²)")):
+        for index, name in enumerate(methods):
+            data, positions = [], []
+            for group, mass in enumerate(masses):
+                values = np.asarray(per_trajectory[name].get(mass, {}).get(key, []), dtype=float)
+                values = values[np.isfinite(values) & (values > 0)]
+                if values.size:
+                    data.append(values)
+                    positions.append(group + (index - (len(methods) - 1) / 2) * width)
+            if not data:
+                continue
+            boxes = axis.boxplot(data, positions=positions, widths=0.9 * width, patch_artist=True, showfliers=True,
+                                 flierprops={"markersize": 2, "alpha": 0.5}, medianprops={"color": "black"})
+            for patch in boxes["boxes"]:
+                patch.set_facecolor(COLORS.get(name, "tab:purple"))
+                patch.set_alpha(0.6)
+            axis.plot([], [], color=COLORS.get(name, "tab:purple"), lw=6, alpha=0.6, label=LABELS.get(name, name))
+        axis.set_xticks(range(len(masses)), [f"{m:g}" for m in masses])
+        axis.set_xlabel("m2 (kg)")
+        axis.set_ylabel(unit)
+        axis.set_yscale("log")
+        axis.grid(True, axis="y", alpha=0.3)
+    axes[0].legend(fontsize=8)
+    figure.suptitle(title, fontsize=11)
+    figure.tight_layout()
+    _save(figure, path)
+    plt.close(figure)
+
+
+def _mast_segments(mast, q: np.ndarray) -> list[np.ndarray]:
+    """Line segments of one mast configuration: every rod, and the edges of every level."""
+    from mdann.systems.mast import rod_nodes
+
+    starts, ends = rod_nodes(mast.units)
+    segments = [np.stack([q[s], q[e]]) for s, e in zip(starts, ends)]
+    for level in range(mast.units + 1):
+        corners = q[4 * level : 4 * level + 4]
+        segments += [np.stack([corners[i], corners[(i + 1) % 4]]) for i in range(4)]
+    return segments
+
+
+def _draw_mast(axis, mast, q: np.ndarray, title: str, limits: tuple[float, float]) -> None:
+    from mdann.systems.mast import rod_nodes
+
+    rods = len(rod_nodes(mast.units)[0])
+    for index, segment in enumerate(_mast_segments(mast, q)):
+        is_rod = index < rods
+        axis.plot(*segment.T, color="tab:blue" if is_rod else "0.6", lw=1.2 if is_rod else 0.7)
+    axis.scatter(*q.T, s=6, color="black")
+    half, top = limits
+    axis.set_xlim(-half, half)
+    axis.set_ylim(-half, half)
+    axis.set_zlim(0, top)
+    axis.set_xticks([-round(half, 1), 0.0, round(half, 1)])
+    axis.set_yticks([-round(half, 1), 0.0, round(half, 1)])
+    axis.set_box_aspect((2 * half, 2 * half, top))
+    axis.set_xlabel("x (m)")
+    axis.set_ylabel("y (m)")
+    axis.set_zlabel("z (m)")
+    axis.set_title(title, fontsize=9)
+
+
+def mast_deployment_figure(deployment, path: Path) -> None:
+    """Paper Fig. 9: u(t); height and vertical speed of corner 1 of every level; the maximum
+    position, velocity and acceleration constraint violations over all rows, log axes."""
+    plt = _pyplot()
+    t = deployment.t
+    figure, axes = plt.subplots(2, 3, figsize=(14, 7.5))
+    axes[0, 0].plot(t, deployment.u, color="tab:red", label=f"{deployment.control} u(t)")
+    if not deployment.mast.consistent_mass:
+        import jax
+
+        axes[0, 0].plot(t, np.asarray(jax.vmap(deployment.mast.closed_form_control)(t)), "k--", lw=0.8, label="closed form")
+    axes[0, 0].set_ylabel("pull on each base corner u (N)")
+    axes[0, 0].legend(fontsize=8)
+    colors = plt.cm.viridis(np.linspace(0, 1, deployment.mast.units + 1))
+    for level in range(deployment.mast.units + 1):
+        axes[0, 1].plot(t, deployment.levels_height[:, level], color=colors[level], label=f"level {level}")
+        axes[0, 2].plot(t, deployment.levels_speed[:, level], color=colors[level])
+    axes[0, 1].set_ylabel("height of corner 1 (m)")
+    axes[0, 1].legend(fontsize=7, ncol=2)
+    axes[0, 2].set_ylabel("vertical speed of corner 1 (m/s)")
+    floor = 1e-18
+    for axis, values, label in (
+        (axes[1, 0], deployment.position_violation, r"max $|\Phi|$ over all rows"),
+        (axes[1, 1], deployment.velocity_violation, r"max $|\dot\Phi|$ over all rows"),
+        (axes[1, 2], deployment.acceleration_violation, r"max $|\ddot\Phi|$ over all rows"),
+    ):
+        axis.plot(t, np.maximum(values, floor), color="tab:purple")
+        axis.set_yscale("log")
+        axis.set_ylabel(label)
+        axis.grid(True, which="major", alpha=0.3)
+    for axis in axes.flat:
+        axis.set_xlabel("t (s)")
+    figure.suptitle(
+        f"Scissor mast, {deployment.mast.units} units: {deployment.control} control, deployment in {deployment.deployment_time:.4f} s",
+        fontsize=11,
+    )
+    figure.tight_layout()
+    _save(figure, path)
+    plt.close(figure)
+
+
+def mast_shape_figure(deployment, path: Path) -> None:
+    """Paper Fig. 10: the folded and the fully extended mast in 3D."""
+    plt = _pyplot()
+    figure = plt.figure(figsize=(10, 6))
+    limits = (0.6 * float(deployment.mast.rod_length), 1.05 * float(deployment.q[:, :, 2].max()))
+    for index, (sample, label) in enumerate(((0, "folded, t = 0"), (-1, f"extended, t = {deployment.t[-1]:.2f} s"))):
+        axis = figure.add_subplot(1, 2, index + 1, projection="3d")
+        _draw_mast(axis, deployment.mast, deployment.q[sample], label, limits)
+    figure.tight_layout()
+    _save(figure, path)
+    plt.close(figure)
+
+
+def mast_animation(deployment, path: Path, *, frames: int = 40) -> None:
+    """A GIF of the deployment (``frames`` evenly spaced samples)."""
+    import tempfile
+
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    from mdann import _io
+
+    plt = _pyplot()
+    figure = plt.figure(figsize=(4.5, 6))
+    axis = figure.add_subplot(projection="3d")
+    limits = (0.6 * float(deployment.mast.rod_length), 1.05 * float(deployment.q[:, :, 2].max()))
+    samples = np.unique(np.linspace(0, len(deployment.t) - 1, frames).round().astype(int))
+
+    def draw(frame: int):
+        axis.cla()
+        index = samples[frame]
+        _draw_mast(axis, deployment.mast, deployment.q[index], f"t = {deployment.t[index]:.1f} s", limits)
+
+    animation = FuncAnimation(figure, draw, frames=len(samples))
+    with tempfile.TemporaryDirectory() as directory:
+        temporary = Path(directory) / "deployment.gif"
+        animation.save(temporary, writer=PillowWriter(fps=10))
+        _io.atomic_write_bytes(path, temporary.read_bytes())
+    plt.close(figure)

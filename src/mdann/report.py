@@ -1,0 +1,252 @@
+"""``report.md``, ``results.json`` and the figures of a reproduction directory, from the metrics
+the runs left on disk (so a report can be rebuilt at any time without recomputing anything)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mdann import _io, figures, paper
+from mdann.reproduce import EXPERIMENTS, MODEL_ORDER, Setting
+
+TABLE_KEYS = ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s", "mse_v", "mse_state", "mse_q_body_summed")
+SCALAR_KEYS = (
+    "failed_rollouts", "fallback_rollouts", "max_constraint_violation", "relative_error_geomean",
+    "relative_error_geomean_100_steps", "energy_relative_error_geomean", "trained_steps", "n_trajectories",
+)
+NOTES_FILE = "notes.md"
+
+
+def _run_dir(out: Path, setting: Setting, model: str) -> Path:
+    return out / "runs" / setting.key / model
+
+
+def _load_json(path: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def _entry(out: Path, setting: Setting, model: str) -> dict[str, Any] | None:
+    """The results entry of one run (None when it has no metrics yet)."""
+    run = _run_dir(out, setting, model)
+    metrics = _load_json(run / "metrics.json")
+    if metrics is None:
+        return None
+    entry: dict[str, Any] = {key: metrics[key] for key in TABLE_KEYS + SCALAR_KEYS if key in metrics}
+    for key in ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s"):
+        if f"{key}_across_seeds" in metrics:
+            entry[f"{key}_across_seeds"] = metrics[f"{key}_across_seeds"]
+    if "mass_ratios" in metrics:
+        entry["mass_ratios"] = metrics["mass_ratios"]
+    summary = _load_json(run / "run.json") or {}
+    for key in ("final_loss", "seconds", "seconds_per_step", "integrator", "parameters"):
+        if key in summary:
+            entry[f"train_{key}" if key in ("seconds", "seconds_per_step") else key] = summary[key]
+    return entry
+
+
+def _paper_entry(experiment: str, model: str) -> dict[str, Any] | None:
+    reported = paper.REPORTED.get(experiment, {}).get(model)
+    if reported is None:
+        return None
+    return {key: {"mean": mean, "std": std} for key, (mean, std) in reported.items()}
+
+
+def collect(out: Path, names: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(results by experiment, per-trajectory data for the figures)."""
+    results: dict[str, Any] = {}
+    per_trajectory: dict[str, Any] = {}
+    for name in names:
+        experiment = EXPERIMENTS[name]
+        if name == "stiffness":
+            table: dict[str, Any] = {}
+            boxes: dict[str, Any] = {}
+            for model in MODEL_ORDER:
+                for setting in experiment.settings:
+                    mass = dict(setting.parameters)["m2"]
+                    entry = _entry(out, setting, model)
+                    if entry is None:
+                        continue
+                    table.setdefault(model, {})[f"{mass:g}"] = entry
+                    metrics = _load_json(_run_dir(out, setting, model) / "metrics.json") or {}
+                    boxes.setdefault(model, {})[mass] = metrics.get("per_trajectory", {})
+            results[name] = table
+            per_trajectory[name] = boxes
+        else:
+            (setting,) = experiment.settings
+            table = {}
+            for model in MODEL_ORDER:
+                entry = _entry(out, setting, model)
+                if entry is None:
+                    continue
+                reported = _paper_entry(name, model)
+                if reported:
+                    entry["paper"] = reported
+                table[model] = entry
+            results[name] = table
+    return results, per_trajectory
+
+
+def _figures(out: Path, names: list[str], per_trajectory: dict[str, Any]) -> dict[str, list[str]]:
+    from mdann.data import load_dataset
+
+    written: dict[str, list[str]] = {}
+    directory = out / "figures"
+    for name in names:
+        experiment = EXPERIMENTS[name]
+        files = []
+        if name == "stiffness":
+            if per_trajectory.get(name):
+                path = directory / "stiffness_boxplot.png"
+                figures.stiffness_figure(per_trajectory[name], path, title=experiment.title + " (per-trajectory errors, 15 s)")
+                files.append(path.name)
+        else:
+            (setting,) = experiment.settings
+            curves = {}
+            for model in MODEL_ORDER:
+                path = _run_dir(out, setting, model) / "curves.npz"
+                if path.exists():
+                    with np.load(path) as archive:
+                        curves[model] = {key: archive[key] for key in archive.files}
+            if curves:
+                truth = load_dataset(out / "data" / setting.key).test
+                path = directory / f"{name}_trajectories.png"
+                figures.trajectory_figure(
+                    truth.t, truth.q[0], {m: c["example_q"] for m, c in curves.items()}, path,
+                    title=f"{experiment.title}: test trajectory 1",
+                )
+                files.append(path.name)
+                path = directory / f"{name}_accumulated_error.png"
+                figures.accumulated_error_figure(curves, path, title=f"{experiment.title}: mean over test trajectories")
+                files.append(path.name)
+        written[name] = files
+    return written
+
+
+def _value(stats: dict[str, float] | None) -> str:
+    if not stats or stats.get("mean") is None:
+        return "—"
+    return f"{stats['mean']:.3e} ± {stats['std']:.2e}"
+
+
+def _ratio(ours: dict[str, float] | None, theirs: dict[str, float] | None) -> str:
+    if not ours or not theirs or ours.get("mean") is None or not theirs["mean"]:
+        return "—"
+    return f"{ours['mean'] / theirs['mean']:.2g}×"
+
+
+def _experiment_section(name: str, table: dict[str, Any], files: list[str], seeds: int) -> list[str]:
+    experiment = EXPERIMENTS[name]
+    lines = [f"## {experiment.title}", ""]
+    if name == "stiffness":
+        masses = sorted({float(m) for by_mass in table.values() for m in by_mass})
+        for key, label in (("mse_e", "MSE_E (J², 15 s)"), ("mse_q", "MSE_q (m², 15 s)"), ("mse_q_5s", "MSE_q (m², first 5 s)")):
+            lines += [f"{label}, mean ± std over test trajectories:", ""]
+            lines.append("| m2 | " + " | ".join(figures.LABELS[m] for m in MODEL_ORDER if m in table) + " |")
+            lines.append("|---" * (1 + sum(m in table for m in MODEL_ORDER)) + "|")
+            for mass in masses:
+                cells = [_value(table[m].get(f"{mass:g}", {}).get(key)) for m in MODEL_ORDER if m in table]
+                lines.append(f"| {mass:g} | " + " | ".join(cells) + " |")
+            lines.append("")
+        lines += [f"Paper: {paper.STIFFNESS_CLAIMS}", ""]
+    else:
+        lines += [
+            "| method | MSE_q (m²) ours | paper | ours / paper | MSE_E (J²) ours | paper | ours / paper "
+            "| MSE_q first 5 s | MSE_E first 5 s | max abs Φ | RK4 fallbacks / failed | train s/step |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for model in MODEL_ORDER:
+            entry = table.get(model)
+            if entry is None:
+                lines.append(f"| {figures.LABELS[model]} | not run or failed | | | | | | | | | | |")
+                continue
+            reported = entry.get("paper", {})
+            violation = entry.get("max_constraint_violation")
+            lines.append(
+                f"| {figures.LABELS[model]} | {_value(entry.get('mse_q'))} | {_value(reported.get('mse_q'))} "
+                f"| {_ratio(entry.get('mse_q'), reported.get('mse_q'))} | {_value(entry.get('mse_e'))} "
+                f"| {_value(reported.get('mse_e'))} | {_ratio(entry.get('mse_e'), reported.get('mse_e'))} "
+                f"| {_value(entry.get('mse_q_5s'))} | {_value(entry.get('mse_e_5s'))} "
+                f"| {'—' if model in ('node', 'mechanics-nn') or violation is None else f'{violation:.1e}'} "
+                f"| {entry.get('fallback_rollouts', 0)} / {entry.get('failed_rollouts', 0)} "
+                f"| {entry.get('train_seconds_per_step', float('nan')):.3f} |"
+            )
+        lines.append("")
+        if seeds > 1:
+            lines += ["Across seeds (mean ± std of the per-seed trajectory means):", "",
+                      "| method | MSE_q | MSE_E | MSE_q first 5 s | MSE_E first 5 s |", "|---|---|---|---|---|"]
+            for model in MODEL_ORDER:
+                entry = table.get(model, {})
+                if "mse_q_across_seeds" in entry:
+                    lines.append(
+                        f"| {figures.LABELS[model]} | " + " | ".join(_value(entry.get(f"{k}_across_seeds")) for k in ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s")) + " |"
+                    )
+            lines.append("")
+    lines += [f"![{file}](figures/{file})" for file in files]
+    return lines + [""]
+
+
+def markdown(results: dict[str, Any], names: list[str], context: dict[str, Any], written: dict[str, list[str]], notes: str | None) -> str:
+    preset = context["preset"]
+    sittings = context["sittings"]
+    lines = [
+        "# mdann reproduction of Huang & Ding (2024)",
+        "",
+        f"Preset **{preset['name']}**: {preset['description']}.  ",
+        f"Command: `{context.get('command') or 'mdann reproduce'}`  ",
+        f"Wall time: {context['wall_seconds']:.0f} s over {len(sittings)} sitting(s) "
+        f"(a sitting that found everything on disk only rebuilds the report).  ",
+        f"Machine: {context['machine']['platform']}, {context['machine']['cpus']} CPU cores.  ",
+        "Versions: " + ", ".join(f"{k} {v}" for k, v in results["versions"].items()) + ".",
+        "",
+        "## Protocol",
+        "",
+        f"- Data: {preset['n_train']} training trajectories of 5 s and {preset['n_test']} test trajectories of "
+        f"{preset['t_test']:g} s, Δt = 0.01 s; ground truth Dopri8 at rtol 1e-10 / atol 1e-12 (float64); seeds train 0, test 2.",
+        f"- Training: {preset['steps']} AdamW steps (lr 3e-3, cosine to 0, weight decay 1e-4, clip 1) of "
+        f"{preset['batch']} windows of 5 samples; MSE on (q, v) scaled by their training std; float32; "
+        f"{context['seeds']} model seed(s).",
+        "- Training integrator per setting, chosen by the integrator floor (true dynamics through it, scaled MSE per window):",
+    ]
+    for key, record in context["integrators"].items():
+        floor = record["floor"]
+        lines.append(f"  - {key}: {floor['integrator']} (floor mean {floor['mean']:.1e}, worst window {floor['max']:.1e})")
+    lines += [
+        "- Evaluation: every test trajectory rolled out from its true initial state with dopri5 (rtol 1e-6, atol 1e-9) "
+        "in float64; MSE_q = mean over time (t > 0), bodies and axes of the squared position error; MSE_E = mean over time "
+        "of the squared error of the *true* energy; ± is the std over test trajectories (SPEC A18).",
+        "",
+    ]
+    for name in names:
+        lines += _experiment_section(name, results.get(name, {}), written.get(name, []), context["seeds"])
+    if notes:
+        lines += ["## Discussion", "", notes.strip(), ""]
+    return "\n".join(lines)
+
+
+def write_outputs(out: Path, names: list[str], context: dict[str, Any]) -> dict[str, Any]:
+    """Write ``results.json``, ``report.md`` and ``figures/`` into ``out``; return the results."""
+    from mdann.data import _versions
+
+    tables, per_trajectory = collect(out, names)
+    results: dict[str, Any] = {
+        "preset": context["preset"]["name"],
+        "preset_settings": context["preset"],
+        "seeds": context["seeds"],
+        "command": context.get("command"),
+        "wall_seconds": context["wall_seconds"],
+        "machine": context["machine"],
+        "versions": _versions(),
+        **tables,
+    }
+    written = _figures(out, names, per_trajectory)
+    notes_path = out / NOTES_FILE
+    notes = notes_path.read_text() if notes_path.exists() else None
+    _io.atomic_write_json(out / "results.json", results)
+    _io.atomic_write_bytes(out / "report.md", markdown(results, names, context, written, notes).encode())
+    return results

@@ -1,0 +1,449 @@
+"""The paper's experiments in one call: datasets, trainings, evaluations, report (SPEC §3, §5–7).
+
+``reproduce(["table2"], "quick", out)`` lays out ``out`` as::
+
+    out/data/<setting>/             datasets (reused when their sidecar matches)
+    out/runs/<setting>/<model>/     one training run each: checkpoint, history, metrics, curves
+    out/report.md, results.json, figures/*.png
+
+Independent trainings run in separate worker processes (two processes use both cores at full speed
+each; threads do not, see benchmarks/RESULTS.md). Every stage is skipped when its output is already
+on disk and unfinished trainings resume from their checkpoints, so the same command run again
+completes an interrupted reproduction.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import json
+import multiprocessing
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from mdann import _io
+from mdann.errors import ConfigurationError, MdannError
+from mdann.rollout import Integrator
+
+MODEL_ORDER = ("node", "mechanics-nn", "clnn", "mdann")
+STIFFNESS_MASSES = (100.0, 200.0, 300.0, 400.0)
+STATE_FILE = "reproduce.json"
+INTEGRATOR_FILE = "training_integrator.json"
+LOCK_FILE = ".lock"
+
+# Seconds per training step at batch 200, measured (benchmarks/RESULTS.md); used only to order the
+# trainings (longest first) and to estimate the remaining time.
+_STEP_SECONDS = {
+    ("coupled-pendulum", "node"): 0.047,
+    ("coupled-pendulum", "mechanics-nn"): 0.076,
+    ("coupled-pendulum", "clnn"): 0.097,
+    ("coupled-pendulum", "mdann"): 0.48,
+    ("double-pendulum", "node"): 0.055,
+    ("double-pendulum", "mechanics-nn"): 0.078,
+    ("double-pendulum", "clnn"): 0.36,
+    ("double-pendulum", "mdann"): 0.89,
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Preset:
+    """A budget: the data protocol's sizes and the optimizer steps of every training."""
+
+    name: str
+    description: str
+    n_train: int
+    n_test: int
+    steps: int
+    batch: int = 200
+    t_test: float = 15.0
+
+
+PRESETS = {
+    "smoke": Preset("smoke", "pipeline check: 10 training / 5 test trajectories, 20 steps of 50 windows", 10, 5, 20, batch=50),
+    "quick": Preset("quick", "the paper's data, 150 optimizer steps (minutes per experiment)", 100, 100, 150),
+    "paper": Preset("paper", "the full SPEC protocol: 100 / 100 trajectories, 8000 steps of 200 windows", 100, 100, 8000),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Setting:
+    """One benchmark system with fixed parameters: one dataset, one training per method."""
+
+    system: str
+    parameters: tuple[tuple[str, float], ...] = ()
+
+    @property
+    def key(self) -> str:
+        return "-".join([self.system] + [f"{name}={value:g}" for name, value in self.parameters])
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    name: str
+    title: str
+    settings: tuple[Setting, ...]
+
+
+EXPERIMENTS = {
+    "table1": Experiment("table1", "Table 1: coupled pendulum (m1 = 100, m2 = m3 = 1, k = 10)", (Setting("coupled-pendulum"),)),
+    "table2": Experiment("table2", "Table 2: double pendulum (m1 = 1, m2 = 100)", (Setting("double-pendulum", (("m2", 100.0),)),)),
+    "stiffness": Experiment(
+        "stiffness",
+        "Figure 7: stiffness sweep, double pendulum m2 = 100, 200, 300, 400",
+        tuple(Setting("double-pendulum", (("m2", mass),)) for mass in STIFFNESS_MASSES),
+    ),
+}
+ALL = ("table1", "table2", "stiffness")
+
+
+def resolve_experiments(names: Sequence[str]) -> list[str]:
+    """Experiment names with ``all`` expanded, in a fixed order, without repeats."""
+    chosen: list[str] = []
+    for name in names:
+        expanded = ALL if name == "all" else (name,)
+        for item in expanded:
+            if item not in EXPERIMENTS:
+                raise ConfigurationError(f"unknown experiment {item!r}; choose from {', '.join((*EXPERIMENTS, 'all'))}")
+            if item not in chosen:
+                chosen.append(item)
+    return chosen
+
+
+def preset(name: str) -> Preset:
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ConfigurationError(f"unknown preset {name!r}; choose from {', '.join(PRESETS)}") from None
+
+
+# --------------------------------------------------------------------------------------------------
+# Tasks (run in worker processes; arguments and results are plain data)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainingTask:
+    setting: Setting
+    model: str
+    data: str
+    run: str
+    steps: int
+    batch: int
+    seeds: int
+    integrator: Integrator
+
+    @property
+    def label(self) -> str:
+        return f"{self.setting.key} · {self.model}"
+
+    @property
+    def estimated_seconds(self) -> float:
+        return self.steps * self.batch / 200 * _STEP_SECONDS.get((self.setting.system, self.model), 0.5)
+
+
+def _worker_start() -> None:
+    from mdann import runtime
+
+    runtime.configure()
+    runtime.interrupt_on_termination()
+
+
+def _dataset_config(preset: Preset):
+    from mdann.data import DatasetConfig
+
+    return DatasetConfig(n_train=preset.n_train, n_test=preset.n_test, t_test=preset.t_test)
+
+
+def prepare_setting(setting: Setting, preset: Preset, directory: str, batch: int) -> dict[str, Any]:
+    """Generate (or reuse) the dataset of ``setting`` and choose its training integrator once, by
+    the integrator floor (the same for every model; stored beside the dataset)."""
+    from mdann.data import ensure_dataset
+    from mdann.systems import make_system
+    from mdann.train import TrainConfig, choose_integrator, loss_scales, make_windows
+
+    started = time.perf_counter()
+    system = make_system(setting.system, dict(setting.parameters))
+    dataset, reused = ensure_dataset(system, _dataset_config(preset), directory)
+    record_path = Path(directory) / INTEGRATOR_FILE
+    config = TrainConfig(model="clnn", batch=batch)
+    if record_path.exists():
+        record = json.loads(record_path.read_text())
+        if record.get("dataset_fingerprint") == dataset.fingerprint and record.get("batch") == batch:
+            return {**record, "reused": True, "seconds": time.perf_counter() - started}
+    windows = make_windows(dataset.train.q, dataset.train.v, dataset.train.t, config.window)
+    scales = loss_scales(dataset.train.q, dataset.train.v, config.loss_scale)
+    integrator, floor = choose_integrator(config, dataset, windows, scales, report=lambda line: None)
+    record = {
+        "setting": setting.key,
+        "integrator": dataclasses.asdict(integrator),
+        "floor": floor,
+        "batch": batch,
+        "dataset_fingerprint": dataset.fingerprint,
+        "dataset_reused": reused,
+    }
+    _io.atomic_write_json(record_path, record)
+    return {**record, "reused": False, "seconds": time.perf_counter() - started}
+
+
+def _checkpoint_step(run: Path) -> int | None:
+    from mdann.train import CHECKPOINT, read_checkpoint_header
+
+    path = run / CHECKPOINT
+    return read_checkpoint_header(path)["step"] if path.exists() else None
+
+
+def training_config(task: TrainingTask):
+    """The :class:`~mdann.train.TrainConfig` of a task: SPEC §5 defaults with the preset's budget."""
+    from mdann.train import TrainConfig
+
+    return TrainConfig(
+        model=task.model,
+        steps=task.steps,
+        batch=task.batch,
+        seeds=task.seeds,
+        integrator=task.integrator.method,
+        substeps=task.integrator.substeps,
+        log_every=10,
+        checkpoint_every=max(10, min(500, task.steps // 4)),
+    )
+
+
+def train_and_evaluate(task: TrainingTask) -> dict[str, Any]:
+    """Train ``task.model`` (resuming a checkpoint, skipping a finished run), then evaluate it
+    unless ``metrics.json`` already scores this checkpoint."""
+    from mdann.data import load_dataset
+    from mdann.metrics import METRICS_FILE, evaluate_run
+    from mdann.train import train
+
+    run = Path(task.run)
+    dataset = load_dataset(task.data)
+    config = training_config(task)
+    run.mkdir(parents=True, exist_ok=True)
+    log = (run / "train.log").open("a")
+    trained = False
+    try:
+        step = _checkpoint_step(run)
+        if step is None or step < task.steps:
+            train(dataset, config, run, resume=step is not None, report=lambda line: print(line, file=log, flush=True), progress=False)
+            trained = True
+    finally:
+        log.close()
+    metrics_path = run / METRICS_FILE
+    if not trained and metrics_path.exists():
+        metrics = json.loads(metrics_path.read_text())
+        if metrics.get("trained_steps") == task.steps and metrics.get("dataset_fingerprint") == dataset.fingerprint:
+            return {"label": task.label, "evaluated": False, "trained": False}
+    evaluate_run(run, dataset)
+    return {"label": task.label, "evaluated": True, "trained": trained}
+
+
+# --------------------------------------------------------------------------------------------------
+# The driver
+
+
+class _Lock:
+    """An exclusive lock on an output directory: a second reproduction into it fails clearly."""
+
+    def __init__(self, directory: Path):
+        self.path = directory / LOCK_FILE
+
+    def __enter__(self) -> _Lock:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        for _ in range(2):
+            try:
+                handle = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            except FileExistsError:
+                if self._holder_alive():
+                    raise MdannError(
+                        f"{self.path.parent} is in use by another mdann process (pid {self.path.read_text().strip()}); "
+                        f"wait for it or choose another --out"
+                    ) from None
+                self.path.unlink(missing_ok=True)  # left by a process that no longer exists
+                continue
+            with os.fdopen(handle, "w") as stream:
+                stream.write(str(os.getpid()))
+            return self
+        raise MdannError(f"could not lock {self.path.parent}")
+
+    def _holder_alive(self) -> bool:
+        try:
+            pid = int(self.path.read_text().strip())
+        except (OSError, ValueError):
+            return False
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            return True
+        return True
+
+    def __exit__(self, *exc) -> None:
+        self.path.unlink(missing_ok=True)
+
+
+def _read_state(out: Path, preset: Preset, seeds: int) -> dict[str, Any]:
+    path = out / STATE_FILE
+    if not path.exists():
+        return {"preset": preset.name, "seeds": seeds, "sittings": []}
+    try:
+        state = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        raise MdannError(f"{path} is not valid JSON; remove it (the runs are kept) and run again") from None
+    if state.get("preset") != preset.name or state.get("seeds") != seeds:
+        raise MdannError(
+            f"{out} holds a reproduction with preset {state.get('preset')!r} and {state.get('seeds')} seed(s); "
+            f"choose another --out for preset {preset.name!r} with {seeds} seed(s)"
+        )
+    return state
+
+
+def _progress_of(task: TrainingTask) -> int:
+    """Steps done by ``task``'s training, from the last line of its history."""
+    path = Path(task.run) / "history.jsonl"
+    try:
+        with path.open("rb") as stream:
+            stream.seek(0, os.SEEK_END)
+            stream.seek(max(0, stream.tell() - 512))
+            last = stream.read().splitlines()[-1]
+        return min(int(json.loads(last)["step"]), task.steps)
+    except (OSError, IndexError, ValueError, KeyError, TypeError):
+        return 0
+
+
+def _format_seconds(seconds: float) -> str:
+    seconds = max(0, int(seconds))
+    hours, rest = divmod(seconds, 3600)
+    return f"{hours}h{rest // 60:02d}m" if hours else f"{rest // 60}m{rest % 60:02d}s"
+
+
+def _run_trainings(
+    pool: concurrent.futures.Executor, tasks: list[TrainingTask], say: Callable[[str], None], show_bar: bool
+) -> list[str]:
+    """Run all tasks (longest first), showing progress; returns the failure messages."""
+    from tqdm import tqdm
+
+    tasks = sorted(tasks, key=lambda task: -task.estimated_seconds)
+    futures = {pool.submit(train_and_evaluate, task): task for task in tasks}
+    total_cost = sum(task.estimated_seconds for task in tasks) or 1.0
+    initial = {task: _progress_of(task) for task in tasks}
+    failures: list[str] = []
+    finished: set[TrainingTask] = set()
+    started = time.perf_counter()
+    bar_format = "{desc} {percentage:3.0f}%|{bar}| {elapsed}{postfix}"
+    with tqdm(total=1000, desc="reproduce", bar_format=bar_format, disable=not show_bar, file=sys.stderr) as bar:
+        pending = set(futures)
+        while pending:
+            done, pending = concurrent.futures.wait(pending, timeout=2.0)
+            for future in done:
+                task = futures[future]
+                finished.add(task)
+                error = future.exception()
+                if error is None:
+                    say(f"done: {task.label}")
+                else:
+                    message = str(error) if isinstance(error, MdannError) else f"{type(error).__name__}: {error}"
+                    failures.append(f"{task.label}: {message}")
+                    say(f"failed: {task.label}: {message}")
+            progress = {task: (task.steps if task in finished else _progress_of(task)) for task in tasks}
+            cost_done = sum(task.estimated_seconds * progress[task] / task.steps for task in tasks)
+            cost_new = cost_done - sum(task.estimated_seconds * initial[task] / task.steps for task in tasks)
+            elapsed = time.perf_counter() - started
+            running = [t for t in tasks if t not in finished and 0 < progress[t] < t.steps]
+            eta = elapsed / cost_new * (total_cost - cost_done) if cost_new > 0 else None
+            status = ", ".join(f"{t.label} {progress[t]}/{t.steps}" for t in running[:3]) or "starting"
+            bar.n = int(1000 * cost_done / total_cost)
+            bar.set_postfix_str(f"{status}; ETA {_format_seconds(eta) if eta is not None else '…'}", refresh=True)
+    return failures
+
+
+def reproduce(
+    experiments: Sequence[str],
+    preset_name: str,
+    out: str | Path,
+    *,
+    seeds: int = 1,
+    models: Sequence[str] | None = None,
+    workers: int | None = None,
+    say: Callable[[str], None] = print,
+    show_bar: bool | None = None,
+    command: str | None = None,
+) -> dict[str, Any]:
+    """Run (or complete) the experiments with the budget of ``preset_name`` into ``out``; write the
+    report, ``results.json`` and the figures; return the results."""
+    from mdann.report import write_outputs
+
+    names = resolve_experiments(experiments)
+    chosen = preset(preset_name)
+    models = tuple(models or MODEL_ORDER)
+    unknown = [m for m in models if m not in MODEL_ORDER]
+    if unknown:
+        raise ConfigurationError(f"unknown model(s) {', '.join(unknown)}; choose from {', '.join(MODEL_ORDER)}")
+    if not isinstance(seeds, int) or seeds < 1:
+        raise ConfigurationError(f"seeds must be a positive integer, got {seeds!r}")
+    workers = workers or min(2, os.cpu_count() or 1)
+    if workers < 1:
+        raise ConfigurationError(f"workers must be positive, got {workers}")
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ConfigurationError(f"--out {out} exists and is not a directory")
+    if show_bar is None:
+        show_bar = sys.stderr.isatty()
+    settings = list(dict.fromkeys(s for name in names for s in EXPERIMENTS[name].settings))
+    started = time.perf_counter()
+    with _Lock(out):
+        state = _read_state(out, chosen, seeds)
+        context = multiprocessing.get_context("spawn")  # JAX is not fork-safe
+        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context, initializer=_worker_start) as pool:
+            say(f"preparing {len(settings)} dataset(s) in {out / 'data'}")
+            prepared = {}
+            jobs = {pool.submit(prepare_setting, s, chosen, str(out / "data" / s.key), chosen.batch): s for s in settings}
+            for future in concurrent.futures.as_completed(jobs):
+                setting = jobs[future]
+                prepared[setting] = future.result()
+                record = prepared[setting]
+                say(
+                    f"  {setting.key}: {'reused' if record['dataset_reused'] else 'generated'}, training integrator "
+                    f"{record['floor']['integrator']} (floor: mean {record['floor']['mean']:.1e}, max {record['floor']['max']:.1e})"
+                )
+            tasks = [
+                TrainingTask(
+                    setting=s,
+                    model=model,
+                    data=str(out / "data" / s.key),
+                    run=str(out / "runs" / s.key / model),
+                    steps=chosen.steps,
+                    batch=chosen.batch,
+                    seeds=seeds,
+                    integrator=Integrator(**prepared[s]["integrator"]),
+                )
+                for s in settings
+                for model in MODEL_ORDER
+                if model in models
+            ]
+            say(f"training and evaluating {len(tasks)} model(s) with {workers} worker process(es)")
+            failures = _run_trainings(pool, tasks, say, show_bar)
+        wall = time.perf_counter() - started
+        state["sittings"].append({"experiments": names, "wall_seconds": round(wall, 1), "workers": workers, "failures": failures,
+                                  "finished": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())})
+        _io.atomic_write_json(out / STATE_FILE, state)
+        context_info = {
+            "preset": dataclasses.asdict(chosen),
+            "seeds": seeds,
+            "command": command,
+            "sittings": state["sittings"],
+            "wall_seconds": sum(s["wall_seconds"] for s in state["sittings"]),
+            "machine": {"platform": platform.platform(), "processor": platform.machine(), "cpus": os.cpu_count()},
+            "integrators": {s.key: prepared[s] for s in settings},
+        }
+        results = write_outputs(out, names, context_info)
+    if failures:
+        raise MdannError(f"{len(failures)} training(s) failed (report written without them): " + "; ".join(failures))
+    return results
+
+
+__all__ = ["EXPERIMENTS", "PRESETS", "Experiment", "Preset", "Setting", "reproduce", "resolve_experiments"]

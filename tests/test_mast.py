@@ -1,0 +1,127 @@
+"""The scissor mast (MAST.md): geometry, constraint rank, exact inverse dynamics against the closed
+form and the independent reference figures of MAST.md §6–7, and a forward check."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mdann import simulate
+from mdann.cli import main
+from mdann.control import exact_inverse_dynamics
+from mdann.errors import ConfigurationError, SimulationError
+from mdann.mechanics import constraint_jacobian, constraint_rank, velocity_constraint
+from mdann.systems.mast import ScissorMast
+
+
+@pytest.fixture(scope="module")
+def deployment_5():
+    return exact_inverse_dynamics(ScissorMast(5))
+
+
+@pytest.mark.parametrize("units", [1, 5, 15])
+def test_one_degree_of_freedom_and_rank_at_several_angles(units):
+    mast = ScissorMast(units)
+    for degrees in (10.0, 27.5, 45.0, 60.0):
+        theta = math.radians(degrees)
+        q, v = mast.configuration(theta), mast.deployment_velocity(theta)
+        jacobian = constraint_jacobian(mast, q, 0.0)
+        assert jacobian.shape == (19 * units + 10, 12 * units + 12)
+        assert constraint_rank(jacobian) == 12 * units + 11  # degrees of freedom: 1
+        assert float(jnp.abs(mast.constraints(q, 0.0)).max()) < 1e-14
+        assert float(jnp.abs(velocity_constraint(mast, q, v, 0.0)).max()) < 1e-14
+        # the one free direction is the deployment velocity
+        null = np.linalg.svd(np.asarray(jacobian))[2][-1]
+        direction = np.asarray(v).reshape(-1) / np.linalg.norm(np.asarray(v))
+        assert abs(abs(null @ direction) - 1.0) < 1e-12
+
+
+@pytest.mark.parametrize("units, folded, extended, time", [(5, 1.3892, 5.6569, 14.2256), (10, 2.7784, 11.3137, 28.4511), (15, 4.1676, 16.9706, 42.6767)])
+def test_heights_and_deployment_time_match_mast_md(units, folded, extended, time):
+    mast = ScissorMast(units)
+    assert mast.folded_height == pytest.approx(folded, abs=1e-4)
+    assert mast.extended_height == pytest.approx(extended, abs=1e-4)
+    assert mast.deployment_time == pytest.approx(time, abs=1e-4)
+    assert float(mast.mass.sum()) == pytest.approx(1152.0 * units)
+
+
+def test_exact_inverse_dynamics_meets_the_closed_form(deployment_5):
+    d = deployment_5
+    mast = d.mast
+    closed_form = np.asarray(jax.vmap(mast.closed_form_control)(d.t))
+    assert np.abs(d.u - closed_form).max() < 1e-6
+    assert d.details["max_abs_u_power_balance_difference"] < 1e-6  # a second route to u
+    assert abs(d.deployment_time - mast.deployment_time) < 1e-9
+    assert abs(d.q[-1, 20:, 2].max() - mast.extended_height) < 1e-9
+    assert d.speed_error.max() < 1e-9
+    assert d.position_violation.max() < 1e-9
+    assert d.velocity_violation.max() < 1e-9
+    assert d.acceleration_violation.max() < 1e-9
+    # MAST.md §7, independent numpy/scipy implementation
+    for t, u in ((0.0, 202.909), (2.0, 140.246), (5.0, 94.115), (10.0, 57.796)):
+        index = int(np.argmin(np.abs(d.t - t)))
+        assert abs(d.t[index] - t) < 1e-9 and d.u[index] == pytest.approx(u, abs=1e-3)
+    assert d.u[-1] == pytest.approx(41.835, abs=1e-3)
+    # every level rises at 0.3 k / n m/s
+    np.testing.assert_allclose(d.levels_speed[-1], 0.3 * np.arange(6) / 5, atol=1e-9)
+
+
+def test_summary_is_json_with_sampled_u(deployment_5):
+    summary = json.loads(json.dumps(deployment_5.summary()))
+    for key in ("units", "control", "max_height", "deployment_time", "max_speed_error", "max_constraint_error",
+                "max_velocity_constraint_error", "max_acceleration_constraint_error", "wall_seconds"):
+        assert key in summary
+    assert len(summary["t"]) == len(summary["u"]) == len(deployment_5.t)
+
+
+def test_consistent_mass_variant():
+    d = exact_inverse_dynamics(ScissorMast(5, consistent_mass=True))
+    assert d.u[0] == pytest.approx(202.109, abs=1e-3)
+    assert d.u[-1] == pytest.approx(39.675, abs=1e-3)
+    assert d.speed_error.max() < 1e-9 and d.position_violation.max() < 1e-9
+
+
+def test_forward_simulation_driven_by_the_exact_pull_holds_the_speed(deployment_5):
+    reference = ScissorMast(5)
+    driven_by_u = ScissorMast(5, control=reference.closed_form_control)  # = the exact u to 1e-8 N (above)
+    q0, v0 = reference.initial_state()
+    ts = jnp.linspace(0.0, reference.deployment_time, 143)
+    solution = simulate(driven_by_u, q0, v0, ts, rtol=1e-12, atol=1e-14)
+    top_speed = np.asarray(solution.v[:, 20:, 2])
+    assert np.abs(top_speed - 0.3).max() < 1e-8
+    assert abs(float(solution.q[-1, 20, 2]) - reference.extended_height) < 1e-8
+
+
+def test_an_event_that_never_occurs_is_a_clear_error():
+    mast = ScissorMast(1, driven=True)
+    q0, v0 = mast.initial_state()
+    with pytest.raises(SimulationError, match="event did not occur before t = 1"):
+        simulate(mast, q0, v0, jnp.linspace(0.0, 1.0, 11), event=mast.deployment_event)
+
+
+@pytest.mark.parametrize("arguments", [{"units": 0}, {"units": 2.5}, {"units": 2, "theta0_degrees": 50.0}, {"units": 2, "density": -1.0}])
+def test_bad_mast_parameters(arguments):
+    with pytest.raises(ConfigurationError):
+        ScissorMast(**arguments)
+
+
+def test_mast_cli_json_and_figures(tmp_path, capsys):
+    assert main(["mast", "--units", "2", "--json", "--out", str(tmp_path)]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["units"] == 2 and summary["control"] == "exact"
+    assert len(summary["t"]) == len(summary["u"]) > 10
+    assert summary["max_height"] == pytest.approx(2 * 1.6 / math.sqrt(2), abs=1e-9)
+    assert (tmp_path / "deployment.png").read_bytes()[:4] == b"\x89PNG"
+    assert (tmp_path / "mast_3d.png").read_bytes()[:4] == b"\x89PNG"
+    assert (tmp_path / "deployment.gif").read_bytes()[:4] == b"GIF8"
+    assert json.loads((tmp_path / "deployment.json").read_text())["units"] == 2
+
+
+def test_mast_cli_rejects_bad_units(capsys):
+    assert main(["mast", "--units", "0"]) == 2
+    assert "--units: must be positive" in capsys.readouterr().err

@@ -1,0 +1,121 @@
+"""`mdann reproduce`: the smoke preset end to end, resumption, and its errors."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from mdann import paper
+from mdann.cli import main
+from mdann.reproduce import EXPERIMENTS, MODEL_ORDER, TrainingTask, prepare_setting, preset, reproduce, training_config
+from mdann.rollout import Integrator
+from mdann.train import CHECKPOINT, read_checkpoint_header
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def smoke_table2(tmp_path_factory):
+    """One smoke reproduction of Table 2 through the CLI, shared by the checks below."""
+    out = tmp_path_factory.mktemp("reproduce") / "table2"
+    return out, main(["reproduce", "table2", "--preset", "smoke", "--out", str(out), "--json"])
+
+
+def test_smoke_writes_report_results_and_figures(smoke_table2, capsys):
+    out, status = smoke_table2
+    assert status == 0
+    results = json.loads((out / "results.json").read_text())
+    assert results["preset"] == "smoke"
+    assert set(results["table2"]) == set(MODEL_ORDER)
+    for model, entry in results["table2"].items():
+        for key in ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s"):
+            assert set(entry[key]) == {"mean", "std"}
+            assert np.isfinite(entry[key]["mean"]) and entry[key]["mean"] > 0
+        assert entry["paper"]["mse_q"]["mean"] == paper.TABLE_2[model]["mse_q"][0]
+        assert entry["trained_steps"] == preset("smoke").steps
+        assert entry["n_trajectories"] == preset("smoke").n_test
+    report = (out / "report.md").read_text()
+    assert "Table 2" in report and "7.777e+01" in report  # the paper's NODE MSE_q beside ours
+    for name in ("table2_trajectories.png", "table2_accumulated_error.png"):
+        assert (out / "figures" / name).read_bytes()[:8] == PNG_MAGIC
+        assert f"figures/{name}" in report
+
+
+def test_smoke_second_run_skips_finished_work(smoke_table2):
+    out, _ = smoke_table2
+    runs = out / "runs" / EXPERIMENTS["table2"].settings[0].key
+    before = {model: (runs / model / CHECKPOINT).stat().st_mtime_ns for model in MODEL_ORDER}
+    metrics_before = {model: (runs / model / "metrics.json").read_text() for model in MODEL_ORDER}
+    assert main(["reproduce", "table2", "--preset", "smoke", "--out", str(out)]) == 0
+    assert {model: (runs / model / CHECKPOINT).stat().st_mtime_ns for model in MODEL_ORDER} == before
+    assert {model: (runs / model / "metrics.json").read_text() for model in MODEL_ORDER} == metrics_before
+    assert len(json.loads((out / "reproduce.json").read_text())["sittings"]) == 2
+
+
+def test_unfinished_training_is_resumed_from_its_checkpoint(tmp_path):
+    chosen = preset("smoke")
+    (setting,) = EXPERIMENTS["table1"].settings
+    data = tmp_path / "data" / setting.key
+    record = prepare_setting(setting, chosen, str(data), chosen.batch)
+    task = TrainingTask(setting, "node", str(data), str(tmp_path / "runs" / setting.key / "node"), chosen.steps, chosen.batch, 1,
+                        Integrator(**record["integrator"]))
+    from mdann.data import load_dataset
+    from mdann.train import train
+
+    half = chosen.steps // 2
+    train(load_dataset(data), training_config(task), task.run, until=half, report=lambda line: None, progress=False)
+    assert read_checkpoint_header(tmp_path / "runs" / setting.key / "node" / CHECKPOINT)["step"] == half
+
+    reproduce(["table1"], "smoke", tmp_path, models=["node"], workers=1, say=lambda line: None)
+    run = tmp_path / "runs" / setting.key / "node"
+    assert read_checkpoint_header(run / CHECKPOINT)["step"] == chosen.steps
+    steps = [json.loads(line)["step"] for line in (run / "history.jsonl").read_text().splitlines()]
+    assert steps == list(range(10, chosen.steps + 1, 10))  # continued, not restarted
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert list(results["table1"]) == ["node"]
+
+
+@pytest.mark.parametrize(
+    "arguments, message",
+    [
+        (["table9", "--preset", "smoke"], "unknown experiment 'table9'"),
+        (["table1", "--preset", "huge"], "unknown preset 'huge'"),
+        (["table1", "--preset", "smoke", "--models", "node,lstm"], "unknown model(s) lstm"),
+        (["table1", "--preset", "smoke", "--seeds", "0"], "--seeds"),
+    ],
+)
+def test_bad_reproduce_arguments_are_one_line_errors(tmp_path, capsys, arguments, message):
+    assert main(["reproduce", *arguments, "--out", str(tmp_path / "out")]) == 2
+    error = capsys.readouterr().err.strip()
+    assert error.startswith("mdann: error:") and message in error and "\n" not in error
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_locked_or_different_reproduction_is_refused(tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / ".lock").write_text(str(os.getpid()))  # held by a live process: this one
+    assert main(["reproduce", "table1", "--preset", "smoke", "--out", str(out)]) == 2
+    assert "in use by another mdann process" in capsys.readouterr().err
+    (out / ".lock").unlink()
+    (out / "reproduce.json").write_text(json.dumps({"preset": "paper", "seeds": 1, "sittings": []}))
+    assert main(["reproduce", "table1", "--preset", "smoke", "--out", str(out)]) == 2
+    assert "holds a reproduction with preset 'paper'" in capsys.readouterr().err
+
+
+def test_stiffness_sweep_results_and_box_plot(tmp_path):
+    results = reproduce(["stiffness"], "smoke", tmp_path, models=["node"], say=lambda line: None)
+    assert set(results["stiffness"]) == {"node"}
+    assert set(results["stiffness"]["node"]) == {"100", "200", "300", "400"}
+    for entry in results["stiffness"]["node"].values():
+        assert set(entry["mse_e"]) == {"mean", "std"} and entry["mse_e"]["mean"] > 0
+    assert json.loads((tmp_path / "results.json").read_text())["stiffness"]["node"]["400"] == results["stiffness"]["node"]["400"]
+    assert (tmp_path / "figures" / "stiffness_boxplot.png").read_bytes()[:8] == PNG_MAGIC
+    # every mass has its own dataset with the right m2
+    from mdann.data import read_sidecar
+
+    masses = sorted(read_sidecar(path)["system"]["parameters"]["m2"] for path in (tmp_path / "data").iterdir())
+    assert masses == [100.0, 200.0, 300.0, 400.0]
