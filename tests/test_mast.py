@@ -125,3 +125,46 @@ def test_mast_cli_json_and_figures(tmp_path, capsys):
 def test_mast_cli_rejects_bad_units(capsys):
     assert main(["mast", "--units", "0"]) == 2
     assert "--units: must be positive" in capsys.readouterr().err
+
+
+def test_control_loss_gradient_matches_finite_differences():
+    import equinox as eqx
+
+    from mdann.control import ControlNetwork, _mechanism, _speed_loss
+    from mdann.mechanics import choose_kkt_solver
+
+    mast = _mechanism(ScissorMast(1))
+    q0, v0 = mast.initial_state()
+    kkt = choose_kkt_solver(mast, q0)
+    ts = jnp.linspace(0.0, mast.deployment_time, 12)
+    network = ControlNetwork(mast.deployment_time, 100.0, width=8, depth=2, scales=(1.0, 4.0), key=jax.random.PRNGKey(3))
+    # a non-zero output layer, so that every parameter has a gradient
+    network = eqx.tree_at(lambda n: n.subnets[0].layers[-1].weight, network, jnp.full((1, 8), 0.05))
+    params, static = eqx.partition(network, eqx.is_inexact_array)
+
+    def loss(p):
+        return _speed_loss(p, static, mast, kkt, q0, v0, ts, 1e-12, 1e-14)
+
+    gradient = jax.grad(loss)(params)
+    direction = jax.tree_util.tree_map(lambda x: jnp.sin(jnp.arange(x.size, dtype=x.dtype).reshape(x.shape) + 1.0), params)
+    analytic = sum(float(jnp.vdot(g, d)) for g, d in zip(jax.tree_util.tree_leaves(gradient), jax.tree_util.tree_leaves(direction)))
+    step = 1e-5
+    shifted = lambda sign: jax.tree_util.tree_map(lambda p, d: p + sign * step * d, params, direction)  # noqa: E731
+    numeric = (float(loss(shifted(1.0))) - float(loss(shifted(-1.0)))) / (2 * step)
+    assert analytic == pytest.approx(numeric, rel=1e-5)
+
+
+def test_learned_control_tracks_the_speed_and_approaches_the_exact_pull():
+    from mdann.control import deploy, learn_control
+
+    mast = ScissorMast(1)
+    training = learn_control(mast, adam_steps=30, lbfgs_steps=40, width=8, samples=24)
+    losses = [record["loss"] for record in training.history]
+    assert losses[-1] < 1e-4 * losses[0]
+    deployment = deploy(mast, training.network)
+    exact = exact_inverse_dynamics(mast)
+    assert deployment.speed_error.max() < 1e-3  # m/s, after 70 steps on one unit
+    assert deployment.position_violation.max() < 1e-8  # the constraints hold whatever the control
+    assert abs(deployment.deployment_time - mast.deployment_time) < 1e-2
+    exact_u = np.interp(deployment.t, exact.t, exact.u)
+    assert np.abs(deployment.u - exact_u).max() < 0.05 * np.abs(exact_u).max()

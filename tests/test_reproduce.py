@@ -119,3 +119,17 @@ def test_stiffness_sweep_results_and_box_plot(tmp_path):
 
     masses = sorted(read_sidecar(path)["system"]["parameters"]["m2"] for path in (tmp_path / "data").iterdir())
     assert masses == [100.0, 200.0, 300.0, 400.0]
+
+
+def test_table3_smoke_reports_the_exact_deployments(tmp_path):
+    results = reproduce(["table3"], "smoke", tmp_path, say=lambda line: None)
+    table = results["table3"]
+    assert set(table) == {"1", "2"}
+    for units, entry in table.items():
+        assert set(entry) == {"exact"}  # the smoke preset skips the learned control (tests/test_mast.py has it)
+        assert entry["exact"]["max_height"] == pytest.approx(int(units) * 1.6 / 2**0.5, abs=1e-9)
+        assert entry["exact"]["max_speed_error"] < 1e-9
+        assert entry["exact"]["max_abs_u_error_closed_form"] < 1e-6
+    report = (tmp_path / "report.md").read_text()
+    assert "Table 3" in report and "figures/table3_n1_exact.png" in report
+    assert (tmp_path / "figures" / "table3_n2_exact.png").read_bytes()[:8] == PNG_MAGIC

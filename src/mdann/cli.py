@@ -156,7 +156,13 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     mast.add_argument("--units", type=_positive_int, default=5, help="scissor units n (default 5)")
-    mast.add_argument("--control", choices=["exact"], default="exact", help="exact inverse dynamics (default)")
+    mast.add_argument(
+        "--control", choices=["exact", "learned"], default="exact",
+        help="exact: inverse dynamics through the driving constraint (default); learned: train u_θ(t) through the DAE",
+    )
+    mast.add_argument("--adam-steps", type=_non_negative_int, default=300, help="learned: Adam steps (default 300)")
+    mast.add_argument("--lbfgs-steps", type=_non_negative_int, default=800, help="learned: L-BFGS steps after Adam (default 800)")
+    mast.add_argument("--seed", type=_non_negative_int, default=0, help="learned: network seed (default 0)")
     mast.add_argument("--consistent-mass", action="store_true", help="consistent bar mass matrix instead of lumped masses")
     mast.add_argument("--theta0", type=_positive_float, default=10.0, help="initial rod angle to the horizontal, degrees (default 10)")
     mast.add_argument("--dt", type=_positive_float, default=0.1, help="output spacing in s (default 0.1)")
@@ -274,6 +280,19 @@ def _print_results(results: dict[str, Any], names: list[str]) -> None:
     for name in names:
         table = results.get(name, {})
         print(f"\n{EXPERIMENTS[name].title}")
+        if name == "table3":
+            print(f"{'n':<4}{'control':<9}{'max height':>12}{'paper':>8}{'max speed err':>15}{'paper':>8}{'max |Φ|':>10}{'paper':>9}")
+            for units, entry in table.items():
+                reported = entry.get("paper", {})
+                for control in ("exact", "learned"):
+                    if control in entry:
+                        row = entry[control]
+                        print(
+                            f"{units:<4}{control:<9}{row['max_height']:>12.4f}{reported.get('max_height', '—')!s:>8}"
+                            f"{row['max_speed_error']:>15.2e}{reported.get('speed_error', '—')!s:>8}"
+                            f"{row['max_constraint_error']:>10.1e}{reported.get('constraint_error', '—')!s:>9}"
+                        )
+            continue
         if name == "stiffness":
             masses = sorted({float(m) for by_mass in table.values() for m in by_mass})
             print(f"{'MSE_E (J²) by m2':<16}" + "".join(f"{LABELS[m]:>22}" for m in MODEL_ORDER if m in table))
@@ -315,14 +334,36 @@ def command_reproduce(args: argparse.Namespace) -> int:
 
 
 def command_mast(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from mdann import _io
-    from mdann.control import exact_inverse_dynamics
+    from mdann.control import deploy, exact_inverse_dynamics, learn_control
     from mdann.mechanics import Baumgarte
     from mdann.systems.mast import ScissorMast
 
     mast = ScissorMast(args.units, consistent_mass=args.consistent_mass, theta0_degrees=args.theta0)
     stabilization = None if args.baumgarte is None else Baumgarte(args.baumgarte, args.baumgarte)
-    deployment = exact_inverse_dynamics(mast, dt=args.dt, rtol=args.rtol, atol=args.atol, stabilization=stabilization)
+    exact = exact_inverse_dynamics(mast, dt=args.dt, rtol=args.rtol, atol=args.atol, stabilization=stabilization)
+    deployment = exact
+    if args.control == "learned":
+        from tqdm import tqdm
+
+        total = args.adam_steps + args.lbfgs_steps
+        with tqdm(total=total, desc="training u_θ(t)", unit="step", disable=None, file=sys.stderr) as bar:
+            def progress(record: dict[str, Any]) -> None:
+                bar.n = record["step"] + (args.adam_steps if record["phase"] == "lbfgs" else 0)
+                bar.set_postfix(phase=record["phase"], loss=f"{record['loss']:.2e}", refresh=True)
+
+            training = learn_control(mast, adam_steps=args.adam_steps, lbfgs_steps=args.lbfgs_steps, seed=args.seed, report=progress)
+        deployment = deploy(mast, training.network, dt=args.dt)
+        exact_u = np.interp(deployment.t, exact.t, exact.u)
+        deployment.details.update({
+            "max_abs_u_difference_to_exact": float(np.abs(deployment.u - exact_u).max()),
+            "training_seconds": training.seconds,
+            "final_loss": training.history[-1]["loss"] if training.history else None,
+            "adam_steps": args.adam_steps,
+            "lbfgs_steps": args.lbfgs_steps,
+        })
     summary = deployment.summary()
     if args.out is not None:
         from mdann import figures
@@ -351,6 +392,8 @@ def command_mast(args: argparse.Namespace) -> int:
     ]
     if "max_abs_u_error_closed_form" in summary:
         rows.append(("max |u − closed form| (N)", summary["max_abs_u_error_closed_form"], ""))
+    if "max_abs_u_difference_to_exact" in summary:
+        rows.append(("max |u_θ − exact u| (N)", summary["max_abs_u_difference_to_exact"], ""))
     print(f"{'':<28}{'mdann':>20}{'analytic':>20}")
     for label, ours, analytic in rows:
         def text(value):

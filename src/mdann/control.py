@@ -185,5 +185,184 @@ def exact_inverse_dynamics(
     )
 
 
-__all__ = ["Deployment", "exact_inverse_dynamics"]
+# --------------------------------------------------------------------------------------------------
+# Learned control (the paper's use of the method): u_θ(t) trained through the differentiable DAE
 
+
+class ControlNetwork(eqx.Module):
+    """``u_θ(t) = unit · Σ_k N_k(α_k t / horizon)``: parallel residual tanh subnetworks on radially
+    scaled time (MscaleDNN style; ``scales=(1,)`` is a plain network). ``unit`` (N) and ``horizon``
+    (s) only make the network's input and output of order one; they are fixed, not learned."""
+
+    subnets: tuple
+    scales: tuple[float, ...] = eqx.field(static=True)
+    horizon: float = eqx.field(static=True)
+    unit: float = eqx.field(static=True)
+
+    def __init__(self, horizon: float, unit: float, *, width: int = 32, depth: int = 2, scales=(1.0,), key):
+        from mdann.models.nets import ResidualSubnet
+
+        if not scales or any(not (s > 0) for s in scales):
+            raise ConfigurationError(f"scales must be positive numbers, got {scales!r}")
+        keys = jax.random.split(key, len(scales))
+        subnets = [ResidualSubnet(1, width, depth, key=k, dtype=jnp.float64) for k in keys]
+        # zero output layers: training starts from "no pull" (random outputs of order `unit` would
+        # throw the mast into singular configurations before the first step)
+        self.subnets = tuple(
+            eqx.tree_at(lambda net: (net.layers[-1].weight, net.layers[-1].bias), net,
+                        (jnp.zeros_like(net.layers[-1].weight), jnp.zeros_like(net.layers[-1].bias)))
+            for net in subnets
+        )
+        self.scales = tuple(float(s) for s in scales)
+        self.horizon = float(horizon)
+        self.unit = float(unit)
+
+    def __call__(self, t: Array) -> Array:
+        tau = jnp.reshape(t / self.horizon, (1,))
+        return self.unit * sum(net(scale * tau) for scale, net in zip(self.scales, self.subnets))
+
+
+TRAINING_MAX_STEPS = 4096  # a control that wrecks the mast fails fast (a non-finite loss), not slowly
+
+
+def _controlled(mast: ScissorMast, control) -> ScissorMast:
+    return ScissorMast(**mast.parameters(), control=control)
+
+
+def _speed_loss(params, static, mast: ScissorMast, kkt: AbstractKKTSolver, q0, v0, ts, rtol: float, atol: float):
+    """Mean squared relative error of the top corners' vertical speed on ``ts`` (the mast moves only
+    under ``u_θ`` and the load; no driving constraint)."""
+    network = eqx.combine(params, static)
+    solution = simulate(
+        _controlled(mast, network), q0, v0, ts, kkt=kkt, rtol=rtol, atol=atol, initial_tolerance=None, max_steps=TRAINING_MAX_STEPS
+    )
+    speed = solution.v[:, 4 * mast.units :, 2]
+    return jnp.mean((speed / mast.speed - 1.0) ** 2)
+
+
+@dataclasses.dataclass
+class ControlTraining:
+    """A trained control network and its loss history (``phase`` is ``adam`` or ``lbfgs``)."""
+
+    network: ControlNetwork
+    history: list[dict[str, Any]]
+    seconds: float
+
+
+def learn_control(
+    mast: ScissorMast,
+    *,
+    width: int = 32,
+    depth: int = 2,
+    scales: tuple[float, ...] = (1.0, 2.0, 4.0, 8.0, 16.0),
+    adam_steps: int = 300,
+    lbfgs_steps: int = 800,
+    lr: float = 3e-3,
+    samples: int = 72,
+    seed: int = 0,
+    rtol: float = 1e-10,
+    atol: float = 1e-12,
+    report=None,
+) -> ControlTraining:
+    """Train ``u_θ(t)`` by gradient descent through the simulated DAE so that the top rises at
+    ``mast.speed`` over the deployment time: Adam (cosine schedule, clipping) to get close, then
+    L-BFGS, whose curvature model suits this nearly quadratic, badly scaled problem. The mast starts
+    from its folded, rising initial state; there is no driving constraint."""
+    from mdann.mechanics import choose_kkt_solver
+
+    import optax
+
+    require_float64("learned mast control")
+    for name, value in (("adam_steps", adam_steps), ("lbfgs_steps", lbfgs_steps), ("samples", samples)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < (2 if name == "samples" else 0):
+            raise ConfigurationError(f"{name} must be a {'integer ≥ 2' if name == 'samples' else 'non-negative integer'}, got {value!r}")
+    free = _mechanism(mast)
+    q0, v0 = mast.initial_state()
+    kkt = choose_kkt_solver(free, q0)
+    ts = jnp.linspace(0.0, mast.deployment_time, samples)
+    network = ControlNetwork(mast.deployment_time, 100.0 * mast.units, width=width, depth=depth, scales=scales, key=jax.random.PRNGKey(seed))
+    params, static = eqx.partition(network, eqx.is_inexact_array)
+
+    def loss(p):
+        return _speed_loss(p, static, free, kkt, q0, v0, ts, rtol, atol)
+
+    history: list[dict[str, Any]] = []
+    started = time.perf_counter()
+    adam = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(optax.cosine_decay_schedule(lr, max(adam_steps, 1))))
+
+    @eqx.filter_jit
+    def adam_step(p, state):
+        value, grad = jax.value_and_grad(loss)(p)
+        updates, state = adam.update(grad, state, p)
+        return eqx.apply_updates(p, updates), state, value
+
+    lbfgs = optax.lbfgs()
+    value_and_grad = optax.value_and_grad_from_state(loss)
+
+    @eqx.filter_jit
+    def lbfgs_step(p, state):
+        value, grad = value_and_grad(p, state=state)
+        updates, state = lbfgs.update(grad, state, p, value=value, grad=grad, value_fn=loss)
+        return eqx.apply_updates(p, updates), state, value
+
+    for phase, steps, step, state in (
+        ("adam", adam_steps, adam_step, adam.init(params)),
+        ("lbfgs", lbfgs_steps, lbfgs_step, lbfgs.init(params)),
+    ):
+        for index in range(steps):
+            params, state, value = step(params, state)
+            value = float(value)
+            if not np.isfinite(value):
+                raise ConfigurationError(f"the control training diverged ({phase} step {index}); lower --lr")
+            if index % 10 == 0 or index == steps - 1:
+                history.append({"phase": phase, "step": index, "loss": value, "seconds": round(time.perf_counter() - started, 2)})
+                if report is not None:
+                    report(history[-1])
+    return ControlTraining(network=eqx.combine(params, static), history=history, seconds=time.perf_counter() - started)
+
+
+@eqx.filter_jit
+def _forward_quantities(system: ScissorMast, mechanism: ScissorMast, kkt: AbstractKKTSolver, t, q, v):
+    """Per sample of a forward (controlled, undriven) deployment: the pull and the violations."""
+
+    def one(t_, q_, v_):
+        a, _ = accelerations_and_multipliers(system, q_, v_, t_, kkt=kkt)
+        jacobian = constraint_jacobian(mechanism, q_, t_)
+        phi_ddot = jacobian @ a.reshape(-1) + constraint_curvature(mechanism, q_, v_, t_)
+        return (
+            system.control(t_),
+            jnp.max(jnp.abs(mechanism.constraints(q_, t_))),
+            jnp.max(jnp.abs(jacobian @ v_.reshape(-1))),
+            jnp.max(jnp.abs(phi_ddot)),
+        )
+
+    return jax.lax.map(lambda sample: one(*sample), (t, q, v), batch_size=64)
+
+
+def deploy(mast: ScissorMast, control, *, label: str = "learned", dt: float = 0.1, rtol: float = 1e-10, atol: float = 1e-12) -> Deployment:
+    """Simulate the mast forward under ``control`` (no driving constraint) from the folded state until
+    full extension (the event) and report it like the exact inverse dynamics."""
+    from mdann.mechanics import choose_kkt_solver
+
+    require_float64("mast deployment")
+    system = _controlled(mast, control)
+    mechanism = _mechanism(mast)
+    q0, v0 = mast.initial_state()
+    kkt = choose_kkt_solver(mechanism, q0)
+    ts = jnp.arange(0.0, 2.0 * mast.deployment_time + dt / 2, dt)
+    started = time.perf_counter()
+    solution = simulate(system, q0, v0, ts, kkt=kkt, rtol=rtol, atol=atol, event=mast.deployment_event)
+    u, phi, phi_dot, phi_ddot = _forward_quantities(system, mechanism, kkt, solution.t, solution.q, solution.v)
+    u = np.asarray(u)
+    details: dict[str, Any] = {"solver": f"dopri8 rtol {rtol:g} atol {atol:g}", "stabilization": None, "kkt": type(kkt).__name__,
+                               "independent_rows": len(getattr(kkt, "rows", ())) or None, "solver_steps": int(solution.num_steps)}
+    if not mast.consistent_mass:
+        details["max_abs_u_error_closed_form"] = float(np.abs(u - np.asarray(jax.vmap(mast.closed_form_control)(solution.t))).max())
+    return Deployment(
+        mast=mast, control=label, t=np.asarray(solution.t), u=u, q=np.asarray(solution.q), v=np.asarray(solution.v),
+        position_violation=np.asarray(phi), velocity_violation=np.asarray(phi_dot), acceleration_violation=np.asarray(phi_ddot),
+        deployment_time=float(solution.event_time), wall_seconds=time.perf_counter() - started, details=details,
+    )
+
+
+__all__ = ["ControlNetwork", "ControlTraining", "Deployment", "deploy", "exact_inverse_dynamics", "learn_control"]

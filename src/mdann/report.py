@@ -57,12 +57,37 @@ def _paper_entry(experiment: str, model: str) -> dict[str, Any] | None:
     return {key: {"mean": mean, "std": std} for key, (mean, std) in reported.items()}
 
 
+MAST_KEYS = (
+    "max_height", "extended_height_analytic", "deployment_time", "deployment_time_analytic", "max_speed_error",
+    "max_constraint_error", "max_velocity_constraint_error", "max_acceleration_constraint_error", "wall_seconds",
+    "max_abs_u_error_closed_form", "max_abs_u_difference_to_exact", "training_seconds", "final_loss", "solver",
+)
+
+
+def _mast_results(out: Path) -> dict[str, Any]:
+    """``{"<n>": {"exact": {...}, "learned": {...}, "paper": {...}}}`` from ``out/mast/n=<n>/*.json``."""
+    table: dict[str, Any] = {}
+    for path in sorted((out / "mast").glob("n=*/*.json")):
+        summary = _load_json(path)
+        if summary is None:
+            continue
+        units = str(summary["units"])
+        table.setdefault(units, {})[summary["control"]] = {key: summary[key] for key in MAST_KEYS if key in summary}
+    for units, entry in table.items():
+        if int(units) in paper.TABLE_3:
+            entry["paper"] = paper.TABLE_3[int(units)]
+    return dict(sorted(table.items(), key=lambda item: int(item[0])))
+
+
 def collect(out: Path, names: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
     """(results by experiment, per-trajectory data for the figures)."""
     results: dict[str, Any] = {}
     per_trajectory: dict[str, Any] = {}
     for name in names:
         experiment = EXPERIMENTS[name]
+        if name == "table3":
+            results[name] = _mast_results(out)
+            continue
         if name == "stiffness":
             table: dict[str, Any] = {}
             boxes: dict[str, Any] = {}
@@ -100,6 +125,9 @@ def _figures(out: Path, names: list[str], per_trajectory: dict[str, Any]) -> dic
     for name in names:
         experiment = EXPERIMENTS[name]
         files = []
+        if name == "table3":
+            written[name] = sorted(path.name for path in directory.glob("table3_*.png"))
+            continue
         if name == "stiffness":
             if per_trajectory.get(name):
                 path = directory / "stiffness_boxplot.png"
@@ -143,7 +171,36 @@ def _ratio(ours: dict[str, float] | None, theirs: dict[str, float] | None) -> st
 def _experiment_section(name: str, table: dict[str, Any], files: list[str], seeds: int) -> list[str]:
     experiment = EXPERIMENTS[name]
     lines = [f"## {experiment.title}", ""]
-    if name == "stiffness":
+    if name == "table3":
+        lines += [
+            "| n | control | max height (m) | paper | deployment time (s) | max speed error (m/s) | paper | max abs Φ "
+            "| paper (constraint error) | max abs Φ̇ | max abs Φ̈ | max abs u − exact (N) | wall s |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for units, entry in table.items():
+            reported = entry.get("paper", {})
+            for control in ("exact", "learned"):
+                row = entry.get(control)
+                if row is None:
+                    continue
+                difference = row.get("max_abs_u_difference_to_exact", row.get("max_abs_u_error_closed_form"))
+                lines.append(
+                    f"| {units} | {control} | {row['max_height']:.6f} | {reported.get('max_height', '—')} "
+                    f"| {row['deployment_time']:.6f} | {row['max_speed_error']:.2e} | {reported.get('speed_error', '—')} "
+                    f"| {row['max_constraint_error']:.2e} | {reported.get('constraint_error', '—')} "
+                    f"| {row['max_velocity_constraint_error']:.2e} | {row['max_acceleration_constraint_error']:.2e} "
+                    f"| {'—' if difference is None else f'{difference:.2e}'} | {row['wall_seconds'] + row.get('training_seconds', 0.0):.1f} |"
+                )
+        lines += [
+            "",
+            "Exact: inverse dynamics with the driving constraint (u from its multiplier; the last column compares it "
+            "with the closed form of MAST.md §5). Learned: u_θ(t), a multiscale network trained through the DAE by "
+            "Adam then L-BFGS, deployed forward without the driving constraint (the last column compares it with the "
+            "exact u). Violations are max-abs over all 19n + 10 rows. The paper's deployment time for n = 5 (15.88 s) "
+            "does not follow from its stated geometry (MAST.md §6); ours is the analytic 14.2256 s.",
+            "",
+        ]
+    elif name == "stiffness":
         masses = sorted({float(m) for by_mass in table.values() for m in by_mass})
         for key, label in (("mse_e", "MSE_E (J², 15 s)"), ("mse_q", "MSE_q (m², 15 s)"), ("mse_q_5s", "MSE_q (m², first 5 s)")):
             lines += [f"{label}, mean ± std over test trajectories:", ""]

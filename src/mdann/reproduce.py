@@ -26,6 +26,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from mdann import _io
 from mdann.errors import ConfigurationError, MdannError
 from mdann.rollout import Integrator
@@ -61,11 +63,17 @@ class Preset:
     steps: int
     batch: int = 200
     t_test: float = 15.0
+    mast_units: tuple[int, ...] = (5, 10, 15)  # Table 3, exact inverse dynamics
+    learned_mast_units: tuple[int, ...] = (5,)  # Table 3, learned control
+    control_steps: tuple[int, int] = (300, 2000)  # Adam, then L-BFGS steps of the learned control
 
 
 PRESETS = {
-    "smoke": Preset("smoke", "pipeline check: 10 training / 5 test trajectories, 20 steps of 50 windows", 10, 5, 20, batch=50),
-    "quick": Preset("quick", "the paper's data, 150 optimizer steps (minutes per experiment)", 100, 100, 150),
+    "smoke": Preset(
+        "smoke", "pipeline check: 10 training / 5 test trajectories, 20 steps of 50 windows", 10, 5, 20, batch=50,
+        mast_units=(1, 2), learned_mast_units=(), control_steps=(10, 10),  # learned control: tests/test_mast.py
+    ),
+    "quick": Preset("quick", "the paper's data, 150 optimizer steps (minutes per experiment)", 100, 100, 150, control_steps=(300, 800)),
     "paper": Preset("paper", "the full SPEC protocol: 100 / 100 trajectories, 8000 steps of 200 windows", 100, 100, 8000),
 }
 
@@ -98,7 +106,8 @@ EXPERIMENTS = {
         tuple(Setting("double-pendulum", (("m2", mass),)) for mass in STIFFNESS_MASSES),
     ),
 }
-ALL = ("table1", "table2", "stiffness")
+EXPERIMENTS["table3"] = Experiment("table3", "Table 3: scissor mast deployment at 0.3 m/s", ())
+ALL = ("table1", "table2", "stiffness", "table3")
 
 
 def resolve_experiments(names: Sequence[str]) -> list[str]:
@@ -241,6 +250,57 @@ def train_and_evaluate(task: TrainingTask) -> dict[str, Any]:
     return {"label": task.label, "evaluated": True, "trained": trained}
 
 
+@dataclasses.dataclass(frozen=True)
+class MastTask:
+    units: int
+    control: str  # "exact" or "learned"
+    control_steps: tuple[int, int]
+    path: str  # the deployment summary (JSON)
+    figures: str  # the directory of the report's figures
+
+    @property
+    def label(self) -> str:
+        return f"mast n={self.units} · {self.control}"
+
+    @property
+    def config(self) -> dict[str, Any]:
+        return {"units": self.units, "control": self.control, "control_steps": list(self.control_steps) if self.control == "learned" else None}
+
+
+def run_mast_task(task: MastTask) -> dict[str, Any]:
+    """Deploy the mast with the exact or a learned control; write its summary and figure (skipped
+    when the summary of the same configuration is on disk)."""
+    from mdann import figures
+    from mdann.control import deploy, exact_inverse_dynamics, learn_control
+    from mdann.systems.mast import ScissorMast
+
+    path = Path(task.path)
+    if path.exists():
+        try:
+            if json.loads(path.read_text()).get("task") == task.config:
+                return {"label": task.label, "skipped": True}
+        except json.JSONDecodeError:
+            pass
+    mast = ScissorMast(task.units)
+    if task.control == "exact":
+        deployment = exact_inverse_dynamics(mast)
+    else:
+        adam, lbfgs = task.control_steps
+        training = learn_control(mast, adam_steps=adam, lbfgs_steps=lbfgs)
+        deployment = deploy(mast, training.network)
+        exact = exact_inverse_dynamics(mast)
+        deployment.details.update({
+            "max_abs_u_difference_to_exact": float(np.abs(deployment.u - np.interp(deployment.t, exact.t, exact.u)).max()),
+            "training_seconds": training.seconds,
+            "final_loss": training.history[-1]["loss"] if training.history else None,
+        })
+    figures.mast_deployment_figure(deployment, Path(task.figures) / f"table3_n{task.units}_{task.control}.png")
+    if task.units == 5 and task.control == "exact":
+        figures.mast_shape_figure(deployment, Path(task.figures) / "table3_mast_3d.png")
+    _io.atomic_write_json(path, {"task": task.config, **deployment.summary()})
+    return {"label": task.label, "skipped": False}
+
+
 # --------------------------------------------------------------------------------------------------
 # The driver
 
@@ -361,6 +421,27 @@ def _run_trainings(
     return failures
 
 
+def _run_mast_tasks(pool: concurrent.futures.Executor, chosen: Preset, out: Path, say: Callable[[str], None]) -> list[str]:
+    tasks = [
+        MastTask(n, control, chosen.control_steps, str(out / "mast" / f"n={n}" / f"{control}.json"), str(out / "figures"))
+        for control, units in (("exact", chosen.mast_units), ("learned", chosen.learned_mast_units))
+        for n in units
+    ]
+    say(f"deploying the scissor mast: {', '.join(task.label for task in tasks)}")
+    failures = []
+    futures = {pool.submit(run_mast_task, task): task for task in sorted(tasks, key=lambda t: (t.control != "learned", -t.units))}
+    for future in concurrent.futures.as_completed(futures):
+        task = futures[future]
+        error = future.exception()
+        if error is None:
+            say(f"done: {task.label}")
+        else:
+            message = str(error) if isinstance(error, MdannError) else f"{type(error).__name__}: {error}"
+            failures.append(f"{task.label}: {message}")
+            say(f"failed: {task.label}: {message}")
+    return failures
+
+
 def reproduce(
     experiments: Sequence[str],
     preset_name: str,
@@ -425,8 +506,12 @@ def reproduce(
                 for model in MODEL_ORDER
                 if model in models
             ]
-            say(f"training and evaluating {len(tasks)} model(s) with {workers} worker process(es)")
-            failures = _run_trainings(pool, tasks, say, show_bar)
+            failures: list[str] = []
+            if tasks:
+                say(f"training and evaluating {len(tasks)} model(s) with {workers} worker process(es)")
+                failures += _run_trainings(pool, tasks, say, show_bar)
+            if "table3" in names:
+                failures += _run_mast_tasks(pool, chosen, out, say)
         wall = time.perf_counter() - started
         state["sittings"].append({"experiments": names, "wall_seconds": round(wall, 1), "workers": workers, "failures": failures,
                                   "finished": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())})
