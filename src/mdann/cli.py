@@ -127,9 +127,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     reproduce = commands.add_parser(
         "reproduce",
-        help="run the paper's experiments: datasets, all four methods, evaluation, report and figures",
+        help="run the paper's experiments: datasets, the four methods, evaluation, the mast, report and figures",
         description=(
-            "Reproduce EXPERIMENT (table1, table2, stiffness or all) with the budget of --preset into DIR: "
+            "Reproduce EXPERIMENT (table1, table2, stiffness, table3 or all) with the budget of --preset into DIR: "
             "report.md, results.json, figures/. Run the same command again to resume an interrupted reproduction."
         ),
     )
@@ -148,7 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     mast = commands.add_parser(
         "mast",
-        help="deploy the scissor mast at 0.3 m/s: the control force by exact inverse dynamics",
+        help="deploy the scissor mast at 0.3 m/s: the control force by exact inverse dynamics or learned through the DAE",
         description=(
             "Deploy the scissor mast of --units units from 10° to full extension with its top rising at 0.3 m/s; "
             "print the deployment summary (heights, time, speed error, constraint violations) and, with --out, "

@@ -5,6 +5,10 @@ constraint*, integrates the now fully determined DAE on the shared dynamics core
 rods reach 90° (an event), and recovers the pull ``u(t)`` from the driving constraint's Lagrange
 multiplier: the driving force ``−e_z λ_d`` and the actuators' ``B u`` must do the same work along the
 mechanism's one free direction ``q̇``, so ``u = −λ_d (e_z·q̇) / (B·q̇)``.
+
+:func:`learn_control` trains a network ``u_θ(t)`` through the simulated DAE (no driving constraint)
+so that the top rises at the prescribed speed; :func:`deploy` simulates any control forward to full
+extension and reports it like the exact one.
 """
 
 from __future__ import annotations
@@ -17,11 +21,14 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
+from jaxtyping import Array
 
 from mdann.errors import ConfigurationError
 from mdann.mechanics import (
     AbstractKKTSolver,
     Baumgarte,
+    choose_kkt_solver,
     accelerations_and_multipliers,
     constraint_curvature,
     constraint_jacobian,
@@ -268,14 +275,10 @@ def learn_control(
     ``mast.speed`` over the deployment time: Adam (cosine schedule, clipping) to get close, then
     L-BFGS, whose curvature model suits this nearly quadratic, badly scaled problem. The mast starts
     from its folded, rising initial state; there is no driving constraint."""
-    from mdann.mechanics import choose_kkt_solver
-
-    import optax
-
     require_float64("learned mast control")
     for name, value in (("adam_steps", adam_steps), ("lbfgs_steps", lbfgs_steps), ("samples", samples)):
         if isinstance(value, bool) or not isinstance(value, int) or value < (2 if name == "samples" else 0):
-            raise ConfigurationError(f"{name} must be a {'integer ≥ 2' if name == 'samples' else 'non-negative integer'}, got {value!r}")
+            raise ConfigurationError(f"{name} must be {'an integer ≥ 2' if name == 'samples' else 'a non-negative integer'}, got {value!r}")
     free = _mechanism(mast)
     q0, v0 = mast.initial_state()
     kkt = choose_kkt_solver(free, q0)
@@ -342,8 +345,6 @@ def _forward_quantities(system: ScissorMast, mechanism: ScissorMast, kkt: Abstra
 def deploy(mast: ScissorMast, control, *, label: str = "learned", dt: float = 0.1, rtol: float = 1e-10, atol: float = 1e-12) -> Deployment:
     """Simulate the mast forward under ``control`` (no driving constraint) from the folded state until
     full extension (the event) and report it like the exact inverse dynamics."""
-    from mdann.mechanics import choose_kkt_solver
-
     require_float64("mast deployment")
     system = _controlled(mast, control)
     mechanism = _mechanism(mast)

@@ -381,6 +381,17 @@ def _format_seconds(seconds: float) -> str:
     return f"{hours}h{rest // 60:02d}m" if hours else f"{rest // 60}m{rest % 60:02d}s"
 
 
+def _record_outcome(future: concurrent.futures.Future, label: str, failures: list[str], say: Callable[[str], None]) -> None:
+    """Say how a finished task ended; a failure is kept (one line) and the other tasks go on."""
+    error = future.exception()
+    if error is None:
+        say(f"done: {label}")
+        return
+    message = str(error) if isinstance(error, MdannError) else f"{type(error).__name__}: {error}"
+    failures.append(f"{label}: {message}")
+    say(f"failed: {label}: {message}")
+
+
 def _run_trainings(
     pool: concurrent.futures.Executor, tasks: list[TrainingTask], say: Callable[[str], None], show_bar: bool
 ) -> list[str]:
@@ -400,15 +411,8 @@ def _run_trainings(
         while pending:
             done, pending = concurrent.futures.wait(pending, timeout=2.0)
             for future in done:
-                task = futures[future]
-                finished.add(task)
-                error = future.exception()
-                if error is None:
-                    say(f"done: {task.label}")
-                else:
-                    message = str(error) if isinstance(error, MdannError) else f"{type(error).__name__}: {error}"
-                    failures.append(f"{task.label}: {message}")
-                    say(f"failed: {task.label}: {message}")
+                finished.add(futures[future])
+                _record_outcome(future, futures[future].label, failures, say)
             progress = {task: (task.steps if task in finished else _progress_of(task)) for task in tasks}
             cost_done = sum(task.estimated_seconds * progress[task] / task.steps for task in tasks)
             cost_new = cost_done - sum(task.estimated_seconds * initial[task] / task.steps for task in tasks)
@@ -431,14 +435,7 @@ def _run_mast_tasks(pool: concurrent.futures.Executor, chosen: Preset, out: Path
     failures = []
     futures = {pool.submit(run_mast_task, task): task for task in sorted(tasks, key=lambda t: (t.control != "learned", -t.units))}
     for future in concurrent.futures.as_completed(futures):
-        task = futures[future]
-        error = future.exception()
-        if error is None:
-            say(f"done: {task.label}")
-        else:
-            message = str(error) if isinstance(error, MdannError) else f"{type(error).__name__}: {error}"
-            failures.append(f"{task.label}: {message}")
-            say(f"failed: {task.label}: {message}")
+        _record_outcome(future, futures[future].label, failures, say)
     return failures
 
 
