@@ -182,7 +182,7 @@ def prepare_setting(setting: Setting, preset: Preset, directory: str, batch: int
     if record_path.exists():
         record = json.loads(record_path.read_text())
         if record.get("dataset_fingerprint") == dataset.fingerprint and record.get("batch") == batch:
-            return {**record, "reused": True, "seconds": time.perf_counter() - started}
+            return {**record, "dataset_reused": reused, "reused": True, "seconds": time.perf_counter() - started}
     windows = make_windows(dataset.train.q, dataset.train.v, dataset.train.t, config.window)
     scales = loss_scales(dataset.train.q, dataset.train.v, config.loss_scale)
     integrator, floor = choose_integrator(config, dataset, windows, scales, report=lambda line: None)
