@@ -108,6 +108,17 @@ def _driven(mast: ScissorMast) -> ScissorMast:
     return ScissorMast(**mast.parameters(), driven=True)
 
 
+def _max_violations(mechanism: ScissorMast, t, q, v, a) -> tuple[Array, Array, Array]:
+    """Max-abs over all mechanism rows of ``Φ``, ``Φ̇ = Φ_q q̇`` and the true ``Φ̈ = Φ_q q̈ + γ`` at one state."""
+    jacobian = constraint_jacobian(mechanism, q, t)
+    phi_ddot = jacobian @ a.reshape(-1) + constraint_curvature(mechanism, q, v, t)
+    return (
+        jnp.max(jnp.abs(mechanism.constraints(q, t))),
+        jnp.max(jnp.abs(jacobian @ v.reshape(-1))),
+        jnp.max(jnp.abs(phi_ddot)),
+    )
+
+
 @eqx.filter_jit
 def _sample_quantities(driven: ScissorMast, mechanism: ScissorMast, kkt: AbstractKKTSolver, stabilization, t, q, v):
     """Per sample: the pull from the driving multiplier, the same pull by power balance, and the
@@ -122,11 +133,7 @@ def _sample_quantities(driven: ScissorMast, mechanism: ScissorMast, kkt: Abstrac
         u = -multipliers[-1] * v_[4 * driven.units, 2] / pull_work
         mass_times_a = (driven.mass[:, None] * a).reshape(-1) if driven.mass.ndim == 1 else driven.mass @ a.reshape(-1)
         u_power = (flat_v @ mass_times_a - load.reshape(-1) @ flat_v) / pull_work
-        jacobian = constraint_jacobian(mechanism, q_, t_)
-        phi = mechanism.constraints(q_, t_)
-        phi_dot = jacobian @ flat_v
-        phi_ddot = jacobian @ a.reshape(-1) + constraint_curvature(mechanism, q_, v_, t_)
-        return u, u_power, jnp.max(jnp.abs(phi)), jnp.max(jnp.abs(phi_dot)), jnp.max(jnp.abs(phi_ddot))
+        return (u, u_power, *_max_violations(mechanism, t_, q_, v_, a))
 
     return jax.lax.map(lambda sample: one(*sample), (t, q, v), batch_size=64)  # bounded memory: C × N Jacobians
 
@@ -330,14 +337,7 @@ def _forward_quantities(system: ScissorMast, mechanism: ScissorMast, kkt: Abstra
 
     def one(t_, q_, v_):
         a, _ = accelerations_and_multipliers(system, q_, v_, t_, kkt=kkt)
-        jacobian = constraint_jacobian(mechanism, q_, t_)
-        phi_ddot = jacobian @ a.reshape(-1) + constraint_curvature(mechanism, q_, v_, t_)
-        return (
-            system.control(t_),
-            jnp.max(jnp.abs(mechanism.constraints(q_, t_))),
-            jnp.max(jnp.abs(jacobian @ v_.reshape(-1))),
-            jnp.max(jnp.abs(phi_ddot)),
-        )
+        return (system.control(t_), *_max_violations(mechanism, t_, q_, v_, a))
 
     return jax.lax.map(lambda sample: one(*sample), (t, q, v), batch_size=64)
 
