@@ -40,7 +40,7 @@ def main() -> None:
     from mdann.metrics import evaluate
     from mdann.models import parameter_count, trainable_mask, true_dynamics
     from mdann.train import (
-        TrainConfig, batch_indices, build_model, build_optimizer, choose_integrator, loss_scales, make_step, make_windows,
+        Guard, TrainConfig, batch_indices, build_model, build_optimizer, choose_integrator, loss_scales, make_step, make_windows,
     )
 
     lines = ["| system | model | parameters | integrator | compile s | step ms (median) | steps/s |", "|---|---|---|---|---|---|---|"]
@@ -68,14 +68,14 @@ def main() -> None:
                 return jnp.asarray(windows.q[index], jnp.float32), jnp.asarray(windows.v[index], jnp.float32)
 
             started = time.perf_counter()
-            out = step(params, static, opt_state, *batch(0), times, scale_q, scale_v)
+            out = step(params, static, opt_state, Guard.fresh(1, jnp.float32), jnp.asarray(0, jnp.int32), *batch(0), times, scale_q, scale_v)
             jax.block_until_ready(out)
             compile_seconds = time.perf_counter() - started
             samples = []
             for k in range(1, args.repeats + 1):
                 q, v = batch(k)
                 started = time.perf_counter()
-                out = step(out[0], static, out[1], q, v, times, scale_q, scale_v)
+                out = step(out[0], static, out[1], out[2], jnp.asarray(k, jnp.int32), q, v, times, scale_q, scale_v)
                 jax.block_until_ready(out)
                 samples.append(time.perf_counter() - started)
             median = float(np.median(samples))

@@ -142,3 +142,65 @@ def test_float64_training_keeps_float64_parameters(tiny_datasets, tmp_path):
     assert dtypes == {jnp.dtype("float64")}
     default = build_model(TrainConfig(model="clnn", options={"width": 8}), dataset)
     assert {leaf.dtype for leaf in jax.tree_util.tree_leaves(eqx.filter(default, eqx.is_inexact_array))} == {jnp.dtype("float32")}
+
+
+def _poison_windows(monkeypatch, windows_q0: np.ndarray | None) -> None:
+    """Make the training loss NaN for every batch holding one of the windows that start at
+    ``windows_q0`` (all batches when ``None``): a numerical fault injected inside the compiled step."""
+    import mdann.train as train_module
+
+    original = train_module.window_losses
+
+    def poisoned(model, q, v, *rest):
+        losses = original(model, q, v, *rest)
+        if windows_q0 is None:
+            return losses * jnp.nan
+        starts = q[:, 0].reshape(q.shape[0], -1)
+        hit = jnp.any(jnp.all(starts[:, None, :] == jnp.asarray(windows_q0, q.dtype)[None], axis=-1))
+        return losses + jnp.where(hit, jnp.nan, 0.0)
+
+    monkeypatch.setattr(train_module, "window_losses", poisoned)
+
+
+def test_a_non_finite_step_is_skipped_and_the_learning_rate_halved(tiny_datasets, tmp_path, monkeypatch):
+    from mdann.train import CHECKPOINT, batch_indices, read_checkpoint_header
+
+    _, dataset = tiny_datasets["coupled"]
+    config = TrainConfig(model="node", options={"width": 8}, steps=6, batch=8, integrator="rk4", log_every=1)
+    windows = make_windows(dataset.train.q, dataset.train.v, dataset.train.t, config.window)
+    poisoned_window = 3
+    faulty = [k for k in range(config.steps) if poisoned_window in batch_indices(config.seed, k, windows.count, config.batch)]
+    assert 0 < len(faulty) < config.steps
+    clean = train(dataset, config, tmp_path / "clean", until=faulty[0], report=lambda _: None, progress=False) if faulty[0] else None
+    _poison_windows(monkeypatch, windows.q[poisoned_window, 0].reshape(1, -1))
+    messages = []
+    result = train(dataset, config, tmp_path / "faulty", until=faulty[0] + 1, report=messages.append, progress=False)
+    before = clean.model if clean else build_model(config, dataset)
+    for a, b in zip(jax.tree_util.tree_leaves(eqx.filter(before, eqx.is_array)), jax.tree_util.tree_leaves(eqx.filter(result.model, eqx.is_array))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))  # the faulty step changed nothing
+    assert any(f"non-finite loss or gradient at step {faulty[0] + 1}" in m and "×0.5" in m for m in messages)
+
+    result = train(dataset, config, tmp_path / "faulty", resume=True, report=messages.append, progress=False)
+    assert result.summary["numerical_faults"] == len(faulty)
+    guard = read_checkpoint_header(tmp_path / "faulty" / CHECKPOINT)["guard"]
+    assert guard["faults"] == len(faulty) and guard["lr_scale"] == 0.5 ** len(faulty) and guard["last_fault"] == faulty[-1]
+    history = [json.loads(line) for line in (tmp_path / "faulty" / "history.jsonl").read_text().splitlines()]
+    events = [h for h in history if h.get("event") == "non-finite"]
+    assert [e["last_fault_step"] for e in events] == [k + 1 for k in faulty]
+    losses = {h["step"]: h["loss"] for h in history if "loss" in h}
+    assert all((losses[k + 1] is None) == (k in faulty) for k in range(config.steps))
+
+
+def test_repeated_numerical_faults_stop_the_run_with_the_last_good_state(tiny_datasets, tmp_path, monkeypatch):
+    from mdann.train import MAX_FAULTS
+
+    _, dataset = tiny_datasets["coupled"]
+    config = TrainConfig(model="node", options={"width": 8}, steps=MAX_FAULTS + 4, batch=8, integrator="rk4", log_every=1)
+    _poison_windows(monkeypatch, None)
+    with pytest.raises(mdann.MdannError, match=f"training stopped: {MAX_FAULTS + 1} non-finite losses.*lower --lr"):
+        train(dataset, config, tmp_path / "run", report=lambda _: None, progress=False)
+    saved, header = load_run(tmp_path / "run", dataset)
+    assert header["step"] == MAX_FAULTS + 1 and header["guard"]["lr_scale"] == 0.5 ** (MAX_FAULTS + 1)
+    for a, b in zip(jax.tree_util.tree_leaves(eqx.filter(build_model(config, dataset), eqx.is_array)),
+                    jax.tree_util.tree_leaves(eqx.filter(saved, eqx.is_array))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

@@ -13,6 +13,10 @@ from typing import Any
 
 import numpy as np
 
+from mdann.errors import MdannError
+
+LOCK_FILE = ".lock"
+
 
 def _umask() -> int:
     mask = os.umask(0)
@@ -81,3 +85,45 @@ def sha256_file(path: str | os.PathLike) -> str:
         for block in iter(lambda: stream.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+class DirectoryLock:
+    """An exclusive lock on an output directory (a ``.lock`` file holding the owner's pid): a second mdann
+    process writing into it fails clearly; a lock left by a process that no longer exists is taken over."""
+
+    def __init__(self, directory: Path):
+        self.path = Path(directory) / LOCK_FILE
+
+    def __enter__(self) -> DirectoryLock:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        for _ in range(2):
+            try:
+                handle = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            except FileExistsError:
+                if self._holder_alive():
+                    raise MdannError(
+                        f"{self.path.parent} is in use by another mdann process (pid {self.path.read_text().strip()}); "
+                        f"wait for it or choose another --out"
+                    ) from None
+                self.path.unlink(missing_ok=True)  # left by a process that no longer exists
+                continue
+            with os.fdopen(handle, "w") as stream:
+                stream.write(str(os.getpid()))
+            return self
+        raise MdannError(f"could not lock {self.path.parent}")
+
+    def _holder_alive(self) -> bool:
+        try:
+            pid = int(self.path.read_text().strip())
+        except (OSError, ValueError):
+            return False
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            return True
+        return True
+
+    def __exit__(self, *exc) -> None:
+        self.path.unlink(missing_ok=True)

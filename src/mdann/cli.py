@@ -242,10 +242,14 @@ def command_train(args: argparse.Namespace) -> int:
     result = train(dataset, config, args.out, resume=args.resume, report=report)
     summary = result.summary
     print(
-        f"{config.model} on {dataset.system.name}: final loss {summary['final_loss']:.3e} after {config.steps} steps "
+        f"{config.model} on {dataset.system.name}: final loss {_number(summary['final_loss'])} after {config.steps} steps "
         f"({summary['seconds_per_step'] * 1e3:.0f} ms/step) -> {args.out}"
     )
     return 0
+
+
+def _number(value: float | None) -> str:
+    return "non-finite" if value is None else f"{value:.3e}"
 
 
 def command_evaluate(args: argparse.Namespace) -> int:
@@ -424,6 +428,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         if debug:
             raise
         print(f"mdann: error: {error}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except OSError as error:  # the file system refused: permissions, a full disk, a path that is a file
+        if debug:
+            raise
+        where = f": {error.filename}" if error.filename else ""
+        print(f"mdann: error: {error.strerror or error}{where}", file=sys.stderr)
         return EXIT_USER_ERROR
     except KeyboardInterrupt:
         print("mdann: interrupted", file=sys.stderr)

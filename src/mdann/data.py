@@ -392,13 +392,15 @@ def ensure_dataset(
     matches, else generated and saved. Returns ``(dataset, reused)``. A directory that holds a
     different dataset is replaced only with ``overwrite``."""
     root = Path(directory)
+    if root.exists() and not root.is_dir():
+        raise ConfigurationError(f"{root} exists and is not a directory")
     if holds_dataset(root, system, config):
         return load_dataset(root), True
     if (root / "dataset.json").exists() and not overwrite:
         raise DatasetError(f"{root} already holds a different dataset; choose another --out or pass --overwrite")
-    if root.exists() and not root.is_dir():
-        raise ConfigurationError(f"{root} exists and is not a directory")
-    save_dataset(generate_dataset(system, config, progress=progress), root)
+    root.mkdir(parents=True, exist_ok=True)
+    with _io.DirectoryLock(root):  # two generations into one directory: the second one is refused
+        save_dataset(generate_dataset(system, config, progress=progress), root)
     return load_dataset(root), False  # as a later reader will see it (sidecar with file hashes)
 
 

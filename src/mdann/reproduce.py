@@ -36,7 +36,6 @@ MODEL_ORDER = ("node", "mechanics-nn", "clnn", "mdann")
 STIFFNESS_MASSES = (100.0, 200.0, 300.0, 400.0)
 STATE_FILE = "reproduce.json"
 INTEGRATOR_FILE = "training_integrator.json"
-LOCK_FILE = ".lock"
 
 # Seconds per training step at batch 200, measured (benchmarks/RESULTS.md); used only to order the
 # trainings (longest first) and to estimate the remaining time.
@@ -305,47 +304,6 @@ def run_mast_task(task: MastTask) -> dict[str, Any]:
 # The driver
 
 
-class _Lock:
-    """An exclusive lock on an output directory: a second reproduction into it fails clearly."""
-
-    def __init__(self, directory: Path):
-        self.path = directory / LOCK_FILE
-
-    def __enter__(self) -> _Lock:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        for _ in range(2):
-            try:
-                handle = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-            except FileExistsError:
-                if self._holder_alive():
-                    raise MdannError(
-                        f"{self.path.parent} is in use by another mdann process (pid {self.path.read_text().strip()}); "
-                        f"wait for it or choose another --out"
-                    ) from None
-                self.path.unlink(missing_ok=True)  # left by a process that no longer exists
-                continue
-            with os.fdopen(handle, "w") as stream:
-                stream.write(str(os.getpid()))
-            return self
-        raise MdannError(f"could not lock {self.path.parent}")
-
-    def _holder_alive(self) -> bool:
-        try:
-            pid = int(self.path.read_text().strip())
-        except (OSError, ValueError):
-            return False
-        try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
-            return False
-        except PermissionError:
-            return True
-        return True
-
-    def __exit__(self, *exc) -> None:
-        self.path.unlink(missing_ok=True)
-
-
 def _read_state(out: Path, preset: Preset, seeds: int) -> dict[str, Any]:
     path = out / STATE_FILE
     if not path.exists():
@@ -473,7 +431,7 @@ def reproduce(
         show_bar = sys.stderr.isatty()
     settings = list(dict.fromkeys(s for name in names for s in EXPERIMENTS[name].settings))
     started = time.perf_counter()
-    with _Lock(out):
+    with _io.DirectoryLock(out):
         state = _read_state(out, chosen, seeds)
         context = multiprocessing.get_context("spawn")  # JAX is not fork-safe
         with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context, initializer=_worker_start) as pool:

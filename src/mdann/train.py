@@ -12,6 +12,7 @@ import dataclasses
 import io
 import json
 import math
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -22,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from jaxtyping import Array
 
 from mdann import _io
 from mdann.data import Dataset
@@ -36,6 +38,7 @@ CHECKPOINT_FORMAT = "mdann-checkpoint"
 CHECKPOINT_VERSION = 1
 DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
 BOOKKEEPING = ("checkpoint_every", "log_every")  # options that do not change the numbers; free on resume
+MAX_FAULTS = 8  # non-finite steps tolerated (each skipped, learning rate halved) before a run stops
 AUTO_CANDIDATES = (Integrator("rk4", 1), Integrator("rk4", 2), Integrator("rk4", 4), Integrator("rk4", 8), Integrator("dopri5", rtol=1e-6, atol=1e-8))
 
 
@@ -256,21 +259,59 @@ def batch_indices(seed: int, step: int, count: int, batch: int) -> np.ndarray:
 
 
 def make_step(optimizer: optax.GradientTransformation, integrator: Integrator, seeds: int = 1):
-    """One compiled optimizer step: loss, gradient, clipped AdamW update (vectorized over stacked
-    models, optimizer states and batches when ``seeds > 1``)."""
+    """One compiled optimizer step: loss, gradient, clipped AdamW update, scaled by ``guard.lr_scale``
+    (vectorized over stacked models, optimizer states, guards and batches when ``seeds > 1``).
 
-    def step(params, static, opt_state, q, v, times, scale_q, scale_v):
+    A non-finite loss or gradient is caught inside the step: the parameters and optimizer state stay
+    those of the last good step, the learning-rate factor is halved and the fault is counted in the
+    returned :class:`Guard`; the loop reads it when it logs.
+    """
+
+    def step(params, static, opt_state, guard, step_number, q, v, times, scale_q, scale_v):
         def loss_fn(p):
             model = eqx.combine(p, static)
             return jnp.mean(window_losses(model, q, v, times, integrator, scale_q, scale_v))
 
         loss, grads = eqx.filter_value_and_grad(loss_fn)(params)
-        updates, opt_state = optimizer.update(grads, opt_state, params)
-        return eqx.apply_updates(params, updates), opt_state, loss, optax.tree.norm(grads)
+        grad_norm = optax.tree.norm(grads)
+        finite = jnp.isfinite(loss) & jnp.isfinite(grad_norm)
+        updates, new_opt_state = optimizer.update(grads, opt_state, params)
+        updates = jax.tree_util.tree_map(lambda u: u * guard.lr_scale.astype(u.dtype), updates)
+        new_params = eqx.apply_updates(params, updates)
+        keep = lambda new, old: jax.tree_util.tree_map(lambda a, b: jnp.where(finite, a, b), new, old)  # noqa: E731
+        new_guard = Guard(
+            lr_scale=jnp.where(finite, guard.lr_scale, 0.5 * guard.lr_scale),
+            faults=guard.faults + jnp.where(finite, 0, 1),
+            last_fault=jnp.where(finite, guard.last_fault, step_number),
+        )
+        return keep(new_params, params), keep(new_opt_state, opt_state), new_guard, loss, grad_norm
 
     if seeds > 1:
-        step = eqx.filter_vmap(step, in_axes=(0, 0, 0, 0, 0, None, None, None))
+        step = eqx.filter_vmap(step, in_axes=(0, 0, 0, 0, None, 0, 0, None, None, None))
     return eqx.filter_jit(step)
+
+
+class Guard(eqx.Module):
+    """Numerical-fault state of a training run: the learning-rate factor (halved at each fault), the
+    number of faults and the step of the last one (per seed when several are trained at once)."""
+
+    lr_scale: Array
+    faults: Array
+    last_fault: Array
+
+    @staticmethod
+    def fresh(seeds: int, dtype) -> Guard:
+        shape = () if seeds == 1 else (seeds,)
+        return Guard(jnp.ones(shape, dtype), jnp.zeros(shape, jnp.int32), jnp.full(shape, -1, jnp.int32))
+
+    def to_json(self) -> dict[str, Any]:
+        return {name: np.asarray(getattr(self, name)).tolist() for name in ("lr_scale", "faults", "last_fault")}
+
+    @staticmethod
+    def from_json(record: dict[str, Any] | None, seeds: int, dtype) -> Guard:
+        if record is None:  # checkpoints written before the guard existed
+            return Guard.fresh(seeds, dtype)
+        return Guard(jnp.asarray(record["lr_scale"], dtype), jnp.asarray(record["faults"], jnp.int32), jnp.asarray(record["last_fault"], jnp.int32))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -367,7 +408,13 @@ def _resume_state(config: TrainConfig, dataset: Dataset, checkpoint_path: Path, 
     if header["step"] >= config.steps:
         raise MdannError(f"the run in {checkpoint_path.parent} is already finished ({header['step']} of {config.steps} steps)")
     header, model, opt_state = load_checkpoint(checkpoint_path, model, opt_state)
-    return model, opt_state, Integrator(**header["integrator"]), header["integrator_floor"], header["step"]
+    guard = Guard.from_json(header.get("guard"), config.seeds, DTYPES[config.dtype])
+    return model, opt_state, guard, Integrator(**header["integrator"]), header["integrator_floor"], header["step"]
+
+
+def _finite_or_none(value: float) -> float | None:
+    """A logged number, or ``None`` (JSON null) for the loss of a skipped, non-finite step."""
+    return value if math.isfinite(value) else None
 
 
 def train(
@@ -389,10 +436,22 @@ def train(
     checkpoint_path = out / CHECKPOINT
     if resume and not checkpoint_path.exists():
         raise MdannError(f"nothing to resume: {checkpoint_path} does not exist")
-    if not resume and checkpoint_path.exists():
-        raise MdannError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise MdannError(f"cannot create the run directory {out}: {error.strerror}") from None
+    if not os.access(out, os.W_OK):
+        raise MdannError(f"the run directory {out} is not writable")
+    with _io.DirectoryLock(out):
+        if not resume and checkpoint_path.exists():
+            raise MdannError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+        return _train_locked(dataset, config, out, resume=resume, until=until, report=report, progress=progress)
 
+
+def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: bool, until: int | None,
+                  report: Callable[[str], None], progress: bool) -> TrainResult:
+    """:func:`train` once the run directory exists and is locked."""
+    checkpoint_path = out / CHECKPOINT
     dtype = DTYPES[config.dtype]
     windows = make_windows(dataset.train.q, dataset.train.v, dataset.train.t, config.window)
     scales = loss_scales(dataset.train.q, dataset.train.v, config.loss_scale)
@@ -400,8 +459,9 @@ def train(
     params, static = eqx.partition(model, trainable_mask(model))
     optimizer = build_optimizer(config)
     opt_state = init_optimizer_state(optimizer, params, config.seeds)
+    guard = Guard.fresh(config.seeds, dtype)
     if resume:
-        model, opt_state, integrator, floor, start = _resume_state(config, dataset, checkpoint_path, model, opt_state)
+        model, opt_state, guard, integrator, floor, start = _resume_state(config, dataset, checkpoint_path, model, opt_state)
         params, static = eqx.partition(model, trainable_mask(model))
         report(f"resuming {config.model} from step {start} of {config.steps}")
     else:
@@ -422,8 +482,26 @@ def train(
     times = jnp.asarray(windows.times, dtype)
     scale_q, scale_v = jnp.asarray(scales[0], dtype), jnp.asarray(scales[1], dtype)
 
-    def checkpoint(step: int, params, opt_state) -> None:
-        save_checkpoint(checkpoint_path, _header(config, dataset, step, integrator, floor), eqx.combine(params, static), opt_state)
+    def checkpoint(step: int, params, opt_state, guard: Guard) -> None:
+        header = _header(config, dataset, step, integrator, floor, {"guard": guard.to_json()})
+        save_checkpoint(checkpoint_path, header, eqx.combine(params, static), opt_state)
+
+    def fault_check(done: int, guard: Guard, reported: int) -> int:
+        """Log new numerical faults; stop the run (last good state checkpointed) after too many."""
+        faults = int(np.max(np.asarray(guard.faults)))
+        last, scale = int(np.max(np.asarray(guard.last_fault))) + 1, float(np.min(np.asarray(guard.lr_scale)))
+        if faults > reported:
+            report(f"non-finite loss or gradient at step {last}: step skipped, learning rate lowered to ×{scale:g} ({faults} so far)")
+            history.write(json.dumps({"step": done, "event": "non-finite", "faults": faults, "last_fault_step": last, "lr_scale": scale}) + "\n")
+            history.flush()
+        if faults > MAX_FAULTS:
+            checkpoint(*state)
+            raise MdannError(
+                f"training stopped: {faults} non-finite losses or gradients (the last at step {last}) although the learning "
+                f"rate was lowered to ×{scale:g}; lower --lr, choose a finer --integrator or --dtype float64 "
+                f"(the last good state is checkpointed in {checkpoint_path})"
+            )
+        return faults
 
     from tqdm import tqdm
 
@@ -433,55 +511,55 @@ def train(
         total=config.steps, initial=start, desc=f"training {config.model}", unit="step", disable=None if progress else True
     ) as bar:
         stop = config.steps if until is None else min(until, config.steps)
-        state = (start, params, opt_state)  # (steps done, parameters, optimizer state), replaced as one object
+        state = (start, params, opt_state, guard)  # (steps done, parameters, optimizer state, guard), replaced as one object
+        reported_faults = int(np.max(np.asarray(guard.faults)))
         try:
             for step in range(start, stop):
                 index = jnp.asarray(np.stack([batch_indices(s, step, windows.count, config.batch) for s in seed_list]))
                 if config.seeds == 1:
                     index = index[0]
-                new_params, new_opt_state, loss, grad_norm = step_fn(
-                    state[1], static, state[2], window_q[index], window_v[index], times, scale_q, scale_v
+                new_params, new_opt_state, new_guard, loss, grad_norm = step_fn(
+                    state[1], static, state[2], state[3], jnp.asarray(step, jnp.int32), window_q[index], window_v[index], times, scale_q, scale_v
                 )
-                state = (step + 1, new_params, new_opt_state)  # an interrupt sees the old or the new state, never a mix
+                state = (step + 1, new_params, new_opt_state, new_guard)  # an interrupt sees the old or the new state, never a mix
                 done = step + 1
                 if step == start:
                     jax.block_until_ready(loss)
                     first_step = time.perf_counter()  # the first step includes compilation
                 if done % config.log_every == 0 or done == config.steps:
+                    reported_faults = fault_check(done, new_guard, reported_faults)
                     seed_losses = np.atleast_1d(np.asarray(loss, dtype=np.float64))
                     value = float(seed_losses.mean())
-                    if not math.isfinite(value):
-                        raise MdannError(
-                            f"the loss became non-finite at step {done}; lower --lr or choose a finer integrator "
-                            f"(last checkpoint kept in {checkpoint_path})"
-                        )
-                    record = {"step": done, "loss": value, "grad_norm": float(np.mean(grad_norm)), "lr": float(build_schedule(config)(step)),
+                    lr = float(build_schedule(config)(step)) * float(np.mean(np.asarray(new_guard.lr_scale)))
+                    record = {"step": done, "loss": _finite_or_none(value), "grad_norm": _finite_or_none(float(np.mean(grad_norm))), "lr": lr,
                               "seconds": round(time.perf_counter() - started, 3)}
                     if config.seeds > 1:
-                        record["seed_losses"] = seed_losses.tolist()
+                        record["seed_losses"] = [_finite_or_none(x) for x in seed_losses.tolist()]
                     history.write(json.dumps(record) + "\n")
                     history.flush()
                     bar.set_postfix(loss=f"{value:.3e}")
                 bar.update(1)
                 if done % config.checkpoint_every == 0 or done in (config.steps, stop):
                     checkpoint(*state)
+            fault_check(stop, state[3], reported_faults)
         except KeyboardInterrupt:
             if state[0] > start:
                 checkpoint(*state)
                 report(f"interrupted: step {state[0]} checkpointed in {checkpoint_path}; continue with --resume")
             raise
     wall = time.perf_counter() - started
-    _, params, opt_state = state
+    _, params, opt_state, guard = state
     model = eqx.combine(params, static)
     summary = {
         "model": config.model,
         "system": dataset.metadata["system"],
         "steps": config.steps,
         "completed_steps": stop,
-        "final_loss": float(np.mean(np.asarray(loss))),
+        "final_loss": _finite_or_none(float(np.mean(np.asarray(loss)))),
         "parameters": parameter_count(model) // config.seeds,
         "integrator": integrator.describe(),
         "integrator_floor": floor,
+        "numerical_faults": int(np.max(np.asarray(guard.faults))),
         "seconds": wall,
         "first_step_seconds": first_step - started,
         "seconds_per_step": (started + wall - first_step) / (stop - start - 1) if stop - start > 1 else wall,

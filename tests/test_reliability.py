@@ -1,0 +1,297 @@
+"""Reliability at the command line: bad input is one line and exit 2, nothing on disk is damaged,
+interrupted runs resume bit for bit, the same command gives the same metrics."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import numpy as np
+import pytest
+
+from mdann import _io
+from mdann.cli import main
+from mdann.train import CHECKPOINT, load_run, read_checkpoint_header
+
+NODE = ["--option", "width=8", "--batch", "4", "--integrator", "rk4", "--log-every", "1"]
+
+
+def run(capsys, *arguments):
+    code = main([str(a) for a in arguments])
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def assert_one_line_error(code: int, stderr: str, message: str) -> None:
+    assert code == 2, stderr
+    assert stderr.startswith("mdann: error: ") and stderr.count("\n") == 1 and message in stderr, stderr
+    assert "Traceback" not in stderr
+
+
+def mdann_command() -> list[str]:
+    executable = Path(sys.executable).with_name("mdann")
+    return [str(executable)] if executable.exists() else [shutil.which("mdann") or "mdann"]
+
+
+def snapshot(directory: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(directory)): p.read_bytes() for p in sorted(directory.rglob("*")) if p.is_file()}
+
+
+def rehashed_copy(source: Path, target: Path, split: str, **arrays) -> Path:
+    """A copy of a dataset with some arrays of ``split`` replaced and its hash updated, so that only
+    the content checks can catch the change."""
+    shutil.copytree(source, target)
+    with np.load(target / f"{split}.npz") as archive:
+        content = {name: archive[name] for name in archive.files}
+    content.update(arrays)
+    payload = _io.npz_bytes(content)
+    (target / f"{split}.npz").write_bytes(payload)
+    sidecar = json.loads((target / "dataset.json").read_text())
+    sidecar["splits"][split]["sha256"] = _io.sha256_hex(payload)
+    (target / "dataset.json").write_text(json.dumps(sidecar))
+    return target
+
+
+@pytest.mark.parametrize(
+    "arguments, message",
+    [
+        (["simulate", "coupled-pendulum", "--out", "x", "--param", "k=0"], "must be positive"),
+        (["simulate", "coupled-pendulum", "--out", "x", "--param", "k=inf"], "k must be positive and finite, got [inf]"),
+        (["simulate", "double-pendulum", "--out", "x", "--param", "m2=nan"], "positive and finite"),
+        (["simulate", "double-pendulum", "--out", "x", "--t-train", "-1"], "--t-train: must be positive"),
+        (["train", "node", "--data", "x", "--out", "r", "--batch", "0"], "--batch: must be positive"),
+        (["train", "node", "--data", "x", "--out", "r", "--lr", "nan"], "--lr"),
+        (["reproduce", "table9", "--out", "x"], "unknown experiment"),
+        (["reproduce", "table1", "--preset", "huge", "--out", "x"], "unknown preset 'huge'"),
+        (["mast", "--units", "0"], "--units: must be"),
+        (["mast", "--units", "5", "--dt", "0"], "--dt: must be positive"),
+    ],
+)
+def test_bad_values_are_one_line_errors(tmp_path, capsys, monkeypatch, arguments, message):
+    monkeypatch.chdir(tmp_path)
+    code, stdout, stderr = run(capsys, *arguments)
+    assert_one_line_error(code, stderr, message)
+    assert stdout == "" and list(tmp_path.iterdir()) == []
+
+
+def _damage(kind: str, source: Path, target: Path) -> Path:
+    if kind == "empty":
+        target.mkdir()
+    elif kind == "truncated":
+        shutil.copytree(source, target)
+        data = (target / "train.npz").read_bytes()
+        (target / "train.npz").write_bytes(data[: len(data) // 3])
+    elif kind == "not-a-dataset":
+        target.mkdir()
+        (target / "dataset.json").write_text(json.dumps({"results": [1, 2, 3]}))
+    elif kind == "a-file":
+        target.write_text("q, v\n")
+    elif kind == "nan":
+        with np.load(source / "train.npz") as archive:
+            q = archive["q"].copy()
+        q[0, 3, 1, 0] = np.nan
+        rehashed_copy(source, target, "train", q=q)
+    elif kind == "inf":
+        with np.load(source / "test.npz") as archive:
+            v = archive["v"].copy()
+        v[1, 2, 0, 1] = np.inf
+        rehashed_copy(source, target, "test", v=v)
+    elif kind == "sidecar-disagrees":
+        shutil.copytree(source, target)
+        sidecar = json.loads((target / "dataset.json").read_text())
+        sidecar["config"]["n_train"] += 1
+        (target / "dataset.json").write_text(json.dumps(sidecar))
+    return target
+
+
+@pytest.mark.parametrize(
+    "kind, message",
+    [
+        ("empty", "dataset.json is missing"),
+        ("truncated", "train.npz does not match its sidecar"),
+        ("not-a-dataset", "not an mdann dataset"),
+        ("a-file", "no dataset directory"),
+        ("nan", "'q' contains NaN"),
+        ("inf", "'v' contains"),
+        ("sidecar-disagrees", "disagrees with the sidecar"),
+    ],
+)
+def test_damaged_datasets_are_refused_by_train_and_evaluate(tiny_datasets, tmp_path, capsys, kind, message):
+    source, _ = tiny_datasets["coupled"]
+    damaged = _damage(kind, source, tmp_path / "data")
+    before = snapshot(damaged) if damaged.is_dir() else damaged.read_bytes()
+    code, _, stderr = run(capsys, "train", "node", "--data", damaged, "--out", tmp_path / "run", *NODE, "--steps", "1")
+    assert_one_line_error(code, stderr, message)
+    assert not (tmp_path / "run").exists()
+    code, _, stderr = run(capsys, "evaluate", tmp_path / "run", "--data", damaged)
+    assert code == 2
+    assert (snapshot(damaged) if damaged.is_dir() else damaged.read_bytes()) == before
+
+
+@pytest.fixture(scope="module")
+def finished_run(tiny_datasets, tmp_path_factory):
+    """A finished 3-step NODE run on the double pendulum."""
+    data, _ = tiny_datasets["double"]
+    out = tmp_path_factory.mktemp("finished") / "run"
+    assert main(["train", "node", "--data", str(data), "--out", str(out), *NODE, "--steps", "3"]) == 0
+    return out
+
+
+def test_runs_and_checkpoints_misused_are_refused(tiny_datasets, finished_run, tmp_path, capsys):
+    double, _ = tiny_datasets["double"]
+    coupled, _ = tiny_datasets["coupled"]
+    before = snapshot(finished_run)
+
+    code, _, stderr = run(capsys, "train", "node", "--data", double, "--out", finished_run, *NODE, "--steps", "3", "--resume")
+    assert_one_line_error(code, stderr, "already finished (3 of 3 steps)")
+    code, _, stderr = run(capsys, "train", "node", "--data", double, "--out", finished_run, *NODE, "--steps", "6")
+    assert_one_line_error(code, stderr, "already holds a run; pass --resume")
+    code, _, stderr = run(capsys, "train", "node", "--data", double, "--out", finished_run, *NODE, "--steps", "6", "--lr", "1e-4", "--resume")
+    assert_one_line_error(code, stderr, "different options")
+    code, _, stderr = run(capsys, "train", "node", "--data", coupled, "--out", finished_run, *NODE, "--steps", "3", "--resume")
+    assert_one_line_error(code, stderr, "different dataset")
+    code, _, stderr = run(capsys, "evaluate", finished_run, "--data", coupled)
+    assert_one_line_error(code, stderr, "was trained on double-pendulum")
+    assert snapshot(finished_run) == before  # nothing the refusals touched
+
+    copies = {}
+    for name in ("truncated", "wrong-version", "wrong-model"):
+        copies[name] = tmp_path / name
+        shutil.copytree(finished_run, copies[name])
+    data = (finished_run / CHECKPOINT).read_bytes()
+    (copies["truncated"] / CHECKPOINT).write_bytes(data[: len(data) - 200])
+    header, _, leaves = data.partition(b"\n")
+    header = json.loads(header)
+    (copies["wrong-version"] / CHECKPOINT).write_bytes(json.dumps({**header, "format_version": 99}).encode() + b"\n" + leaves)
+    wider = {**header, "config": {**header["config"], "options": {"width": 16}}}
+    (copies["wrong-model"] / CHECKPOINT).write_bytes(json.dumps(wider).encode() + b"\n" + leaves)
+    for name, message in (("truncated", "truncated or belongs to a different model"), ("wrong-version", "checkpoint format 99"),
+                          ("wrong-model", "truncated or belongs to a different model")):
+        code, _, stderr = run(capsys, "evaluate", copies[name], "--data", double)
+        assert_one_line_error(code, stderr, message)
+    (copies["truncated"] / CHECKPOINT).write_bytes(b"")
+    code, _, stderr = run(capsys, "evaluate", copies["truncated"], "--data", double)
+    assert_one_line_error(code, stderr, "not an mdann checkpoint")
+
+
+def test_unusable_output_directories_are_refused(tiny_datasets, tmp_path, capsys):
+    data, _ = tiny_datasets["coupled"]
+    a_file = tmp_path / "a-file"
+    a_file.write_text("keep me")
+    code, _, stderr = run(capsys, "train", "node", "--data", data, "--out", a_file / "run", *NODE, "--steps", "1")
+    assert_one_line_error(code, stderr, "cannot create the run directory")
+    code, _, stderr = run(capsys, "simulate", "double-pendulum", "--out", a_file, "--n-train", "1", "--n-test", "1")
+    assert_one_line_error(code, stderr, "exists and is not a directory")
+    assert a_file.read_text() == "keep me"
+    if _mkdir_refused(Path("/sys/mdann-test")):  # a place even root cannot write (Linux)
+        code, _, stderr = run(capsys, "train", "node", "--data", data, "--out", "/sys/mdann-test/run", *NODE, "--steps", "1")
+        assert_one_line_error(code, stderr, "cannot create the run directory /sys/mdann-test/run")
+
+
+def _mkdir_refused(path: Path) -> bool:
+    try:
+        path.mkdir()
+    except OSError:
+        return True
+    path.rmdir()
+    return False
+
+
+def test_a_directory_in_use_is_refused_and_a_stale_lock_taken_over(tiny_datasets, tmp_path, capsys):
+    data, _ = tiny_datasets["coupled"]
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / _io.LOCK_FILE).write_text(str(os.getpid()))  # a live process holds it
+    code, _, stderr = run(capsys, "train", "node", "--data", data, "--out", out, *NODE, "--steps", "1")
+    assert_one_line_error(code, stderr, f"in use by another mdann process (pid {os.getpid()})")
+    assert not (out / CHECKPOINT).exists()
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    (out / _io.LOCK_FILE).write_text(str(dead.pid))  # its holder is gone
+    code, _, _ = run(capsys, "train", "node", "--data", data, "--out", out, *NODE, "--steps", "1")
+    assert code == 0 and (out / CHECKPOINT).exists() and not (out / _io.LOCK_FILE).exists()
+
+    dataset_dir = tmp_path / "dataset"
+    dataset_dir.mkdir()
+    (dataset_dir / _io.LOCK_FILE).write_text(str(os.getpid()))
+    code, _, stderr = run(capsys, "simulate", "double-pendulum", "--out", dataset_dir, "--n-train", "1", "--n-test", "1")
+    assert_one_line_error(code, stderr, "in use by another mdann process")
+
+
+def _train_command(data: Path, out: Path, steps: int) -> list[str]:
+    return ["train", "node", "--data", str(data), "--out", str(out), "--steps", str(steps), "--batch", "4",
+            "--option", "width=16", "--integrator", "rk4", "--checkpoint-every", "10", "--log-every", "1"]
+
+
+def _wait_for_checkpoint(path: Path, process: subprocess.Popen, at_least: int, timeout: float = 120.0) -> int:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and process.poll() is None:
+        try:
+            step = read_checkpoint_header(path)["step"]
+        except Exception:  # not written yet
+            step = 0
+        if step >= at_least:
+            return step
+        time.sleep(0.02)
+    raise AssertionError(f"no checkpoint at step >= {at_least} (exit code {process.poll()})")
+
+
+def _leaves(model):
+    return [np.asarray(leaf) for leaf in jax.tree_util.tree_leaves(eqx.filter(model, eqx.is_array))]
+
+
+def test_kill_9_then_resume_ends_bit_identical_and_ctrl_c_checkpoints(tiny_datasets, tmp_path):
+    data, dataset = tiny_datasets["coupled"]
+    steps = 150
+    straight = tmp_path / "straight"
+    subprocess.run(mdann_command() + _train_command(data, straight, steps), check=True, capture_output=True)
+
+    killed = tmp_path / "killed"
+    process = subprocess.Popen(mdann_command() + _train_command(data, killed, steps), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    reached = _wait_for_checkpoint(killed / CHECKPOINT, process, at_least=10)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    assert reached < steps and read_checkpoint_header(killed / CHECKPOINT)["step"] < steps
+    resumed = subprocess.run(mdann_command() + _train_command(data, killed, steps) + ["--resume"], capture_output=True, text=True)
+    assert resumed.returncode == 0, resumed.stderr
+    assert "resuming node from step" in resumed.stderr
+
+    model_straight, header_straight = load_run(straight, dataset)
+    model_killed, header_killed = load_run(killed, dataset)
+    assert header_killed["step"] == header_straight["step"] == steps
+    for a, b in zip(_leaves(model_straight), _leaves(model_killed)):
+        np.testing.assert_array_equal(a, b)
+    losses = lambda run: [json.loads(line)["loss"] for line in (run / "history.jsonl").read_text().splitlines()]  # noqa: E731
+    assert losses(killed) == losses(straight)
+
+    interrupted = tmp_path / "interrupted"
+    process = subprocess.Popen(mdann_command() + _train_command(data, interrupted, steps), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_for_checkpoint(interrupted / CHECKPOINT, process, at_least=10)
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 130 and "Traceback" not in stderr
+    step = read_checkpoint_header(interrupted / CHECKPOINT)["step"]
+    assert f"interrupted: step {step} checkpointed" in stderr and "continue with --resume" in stderr
+    assert 10 <= step < steps and not (interrupted / _io.LOCK_FILE).exists()
+
+
+def test_the_same_command_gives_identical_metrics(tiny_datasets, tmp_path, monkeypatch, capsys):
+    """Run twice from two fresh directories (the kill -9 test above shows the same across processes)."""
+    data, _ = tiny_datasets["double"]
+    outputs = []
+    for attempt in ("first", "second"):
+        (tmp_path / attempt).mkdir()
+        monkeypatch.chdir(tmp_path / attempt)
+        assert run(capsys, *_train_command(data, Path("run"), 4))[0] == 0
+        assert run(capsys, "evaluate", "run", "--data", data)[0] == 0
+        outputs.append((Path("run/metrics.json").read_bytes(), Path("run", CHECKPOINT).read_bytes()))
+    assert outputs[0][0] == outputs[1][0]
+    assert outputs[0][1] == outputs[1][1]
+    assert json.loads(outputs[0][0])["mse_q"]["mean"] > 0
