@@ -17,7 +17,7 @@ demo: $(STAMP)
 	$(BIN)/mdann reproduce table2 --preset quick --out results/quick
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 clean:
 	rm -rf $(VENV) data results/quick results/smoke build src/*.egg-info

@@ -118,6 +118,7 @@ def solve_on_grid(
     max_steps: int,
     dt0: float | None,
     event: Callable[[Array, Any, Any], Array] | None = None,
+    adjoint: diffrax.AbstractAdjoint | None = None,
 ):
     """One Diffrax solve of ``dy/dt = field(t, y, args)`` saved on ``ts``; returns ``(ys, result,
     num_steps)`` and never throws (the caller inspects ``result``).
@@ -137,6 +138,7 @@ def solve_on_grid(
         stepsize_controller=controller,
         max_steps=max_steps,
         throw=False,
+        adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
         event=None if event is None else diffrax.Event(
             lambda t, y, args, **kwargs: event(t, y, args), optx.Newton(rtol=1e-14, atol=1e-14)
         ),
