@@ -169,3 +169,21 @@ def test_schur_complement_paths_agree_above_and_below_the_unroll_limit(pendulum_
         lambda q_, v_: mechanics.accelerations(system, q_, v_, 0.0, kkt=mdann.SchurComplement(unroll_limit=0))
     )(q, v)
     np.testing.assert_allclose(unrolled, lapack, rtol=1e-12, atol=1e-12 * jnp.abs(lapack).max())
+
+
+def test_square_jacobian_solver_equals_the_schur_complement_on_a_driven_mast():
+    """Zero degrees of freedom (the driven scissor mast): the LU route of SquareJacobian and the
+    Schur complement give the same accelerations and multipliers."""
+    from mdann.systems.mast import ScissorMast
+
+    driven = ScissorMast(2, driven=True)
+    q, v = driven.initial_state()
+    chosen = mdann.choose_kkt_solver(driven, q, 0.0)
+    assert isinstance(chosen, mdann.IndependentRows) and isinstance(chosen.inner, mdann.SquareJacobian)
+    assert len(chosen.rows) == q.size
+    a, multipliers = mechanics.accelerations_and_multipliers(driven, q, v, 0.0, kkt=chosen)
+    schur = mdann.IndependentRows(chosen.rows, inner=mdann.SchurComplement())
+    reference_a, reference_lambda = mechanics.accelerations_and_multipliers(driven, q, v, 0.0, kkt=schur)
+    np.testing.assert_allclose(a, reference_a, rtol=1e-9, atol=1e-9 * jnp.abs(reference_a).max())
+    np.testing.assert_allclose(multipliers, reference_lambda, rtol=1e-9, atol=1e-9 * jnp.abs(reference_lambda).max())
+    assert jnp.abs(mechanics.constraint_residuals(driven, q, v, 0.0, kkt=chosen)["acceleration"]).max() < 1e-9

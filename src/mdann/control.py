@@ -28,10 +28,11 @@ from mdann.errors import ConfigurationError
 from mdann.mechanics import (
     AbstractKKTSolver,
     Baumgarte,
-    choose_kkt_solver,
     accelerations_and_multipliers,
+    choose_kkt_solver,
     constraint_curvature,
     constraint_jacobian,
+    kkt_solution,
 )
 from mdann.simulate import require_float64, simulate
 from mdann.systems.mast import ScissorMast
@@ -127,13 +128,20 @@ def _sample_quantities(driven: ScissorMast, mechanism: ScissorMast, kkt: Abstrac
     load = driven.load_force(q.dtype)
 
     def one(t_, q_, v_):
-        a, multipliers = accelerations_and_multipliers(driven, q_, v_, t_, kkt=kkt, stabilization=stabilization)
+        a, multipliers, jacobian, curvature = kkt_solution(driven, q_, v_, t_, kkt=kkt, stabilization=stabilization)
         flat_v = v_.reshape(-1)
         pull_work = directions.reshape(-1) @ flat_v
         u = -multipliers[-1] * v_[4 * driven.units, 2] / pull_work
         mass_times_a = (driven.mass[:, None] * a).reshape(-1) if driven.mass.ndim == 1 else driven.mass @ a.reshape(-1)
         u_power = (flat_v @ mass_times_a - load.reshape(-1) @ flat_v) / pull_work
-        return (u, u_power, *_max_violations(mechanism, t_, q_, v_, a))
+        rows = slice(0, -1)  # the mechanism's rows; the driving constraint is the last one
+        return (
+            u,
+            u_power,
+            jnp.max(jnp.abs(mechanism.constraints(q_, t_))),
+            jnp.max(jnp.abs(jacobian[rows] @ flat_v)),
+            jnp.max(jnp.abs(jacobian[rows] @ a.reshape(-1) + curvature[rows])),
+        )
 
     return jax.lax.map(lambda sample: one(*sample), (t, q, v), batch_size=64)  # bounded memory: C × N Jacobians
 

@@ -344,6 +344,20 @@ class PseudoInverse(AbstractKKTSolver):
         return inv_mass_force - inv_mass_jac_t @ multipliers, multipliers
 
 
+class SquareJacobian(AbstractKKTSolver):
+    """For as many independent constraints as coordinates (a kinematically driven mechanism, zero
+    degrees of freedom, as in inverse dynamics): the constraints alone fix the accelerations,
+    ``Φ_q q̈ = −γ``, and the multipliers follow from ``Φ_qᵀ λ = F − M q̈``. One LU factorization of
+    ``Φ_q`` (``N³/3``) replaces forming and factoring the Schur complement (``N³ + N³/3``)."""
+
+    def solve(self, mass, jacobian, force, curvature):
+        factors = jsl.lu_factor(jacobian)
+        accelerations = jsl.lu_solve(factors, -curvature)
+        dim = force.shape[0] // mass.shape[0]
+        mass_times_a = jnp.repeat(mass, dim) * accelerations if mass.ndim == 1 else mass @ accelerations
+        return accelerations, jsl.lu_solve(factors, force - mass_times_a, trans=1)
+
+
 class IndependentRows(AbstractKKTSolver):
     """Solve with an independent subset of the constraint rows; the other rows get zero multipliers.
 
@@ -391,12 +405,15 @@ _compiled_jacobian = eqx.filter_jit(constraint_jacobian)
 
 def choose_kkt_solver(system: AbstractMechanicalSystem, q: Positions, t: ArrayLike = 0.0) -> AbstractKKTSolver:
     """The Schur complement for independent constraints; an independent subset when ``Φ_q(q, t)`` is
-    rank-deficient. Needs concrete (non-traced) values."""
+    rank-deficient; :class:`SquareJacobian` when the independent rows fix every coordinate (zero
+    degrees of freedom). Needs concrete (non-traced) values."""
     q = jnp.asarray(q)
     jac = _compiled_jacobian(system, q, _time(t, q))
-    if jac.shape[0] == 0 or constraint_rank(jac) == jac.shape[0]:
-        return SchurComplement()
-    return IndependentRows(select_independent_rows(jac))
+    rank = constraint_rank(jac) if jac.shape[0] else 0
+    inner = SquareJacobian() if rank == jac.shape[1] else SchurComplement()
+    if jac.shape[0] == 0 or rank == jac.shape[0]:
+        return inner
+    return IndependentRows(select_independent_rows(jac), inner=inner)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -423,21 +440,38 @@ def accelerations_and_multipliers(
 
     The constraint force on the bodies is ``−Φ_qᵀ λ``.
     """
+    accelerations, multipliers, _, _ = kkt_solution(system, q, v, t, kkt=kkt, stabilization=stabilization)
+    return accelerations, multipliers
+
+
+def kkt_solution(
+    system: AbstractMechanicalSystem,
+    q: Positions,
+    v: Velocities,
+    t: ArrayLike = 0.0,
+    *,
+    kkt: AbstractKKTSolver = SchurComplement(),
+    stabilization: Baumgarte | None = None,
+) -> tuple[Float[Array, "bodies dim"], Float[Array, " constraints"], Float[Array, "constraints N"], Float[Array, " constraints"]]:
+    """``(q̈, λ, Φ_q, γ)`` of one state: :func:`accelerations_and_multipliers` with the constraint
+    Jacobian and the (unstabilized) curvature ``γ`` it used, for callers that also
+    need the constraint residuals (``Φ_q q̇``, ``Φ_q q̈ + γ``) without computing them twice."""
     t = _time(t, q)
     force = generalized_force(system, q, v, t).reshape(-1)
     jacobian = constraint_jacobian(system, q, t)
     if jacobian.shape[0] == 0:
         free = apply_inverse_mass(system.mass, force, q.shape[-1])
-        return free.reshape(q.shape), jnp.zeros((0,), q.dtype)
+        return free.reshape(q.shape), jnp.zeros((0,), q.dtype), jacobian, jnp.zeros((0,), q.dtype)
     curvature = constraint_curvature(system, q, v, t)
+    right_hand_side = curvature
     if stabilization is not None:
-        curvature = (
+        right_hand_side = (
             curvature
             + 2.0 * stabilization.alpha * velocity_constraint(system, q, v, t)
             + stabilization.beta**2 * system.constraints(q, t)
         )
-    accelerations, multipliers = kkt.solve(system.mass, jacobian, force, curvature)
-    return accelerations.reshape(q.shape), multipliers
+    accelerations, multipliers = kkt.solve(system.mass, jacobian, force, right_hand_side)
+    return accelerations.reshape(q.shape), multipliers, jacobian, curvature
 
 
 def accelerations(
