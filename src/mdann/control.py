@@ -109,10 +109,11 @@ def _driven(mast: ScissorMast) -> ScissorMast:
     return ScissorMast(**mast.parameters(), driven=True)
 
 
-def _max_violations(mechanism: ScissorMast, t, q, v, a) -> tuple[Array, Array, Array]:
-    """Max-abs over all mechanism rows of ``Φ``, ``Φ̇ = Φ_q q̇`` and the true ``Φ̈ = Φ_q q̈ + γ`` at one state."""
-    jacobian = constraint_jacobian(mechanism, q, t)
-    phi_ddot = jacobian @ a.reshape(-1) + constraint_curvature(mechanism, q, v, t)
+def _max_violations(mechanism: ScissorMast, t, q, v, a, kinematics: tuple[Array, Array] | None = None) -> tuple[Array, Array, Array]:
+    """Max-abs over all mechanism rows of ``Φ``, ``Φ̇ = Φ_q q̇`` and the true ``Φ̈ = Φ_q q̈ + γ`` at one state;
+    ``kinematics`` is ``(Φ_q, γ)`` of those rows when the caller already has them."""
+    jacobian, curvature = kinematics if kinematics is not None else (constraint_jacobian(mechanism, q, t), constraint_curvature(mechanism, q, v, t))
+    phi_ddot = jacobian @ a.reshape(-1) + curvature
     return (
         jnp.max(jnp.abs(mechanism.constraints(q, t))),
         jnp.max(jnp.abs(jacobian @ v.reshape(-1))),
@@ -134,14 +135,8 @@ def _sample_quantities(driven: ScissorMast, mechanism: ScissorMast, kkt: Abstrac
         u = -multipliers[-1] * v_[4 * driven.units, 2] / pull_work
         mass_times_a = (driven.mass[:, None] * a).reshape(-1) if driven.mass.ndim == 1 else driven.mass @ a.reshape(-1)
         u_power = (flat_v @ mass_times_a - load.reshape(-1) @ flat_v) / pull_work
-        rows = slice(0, -1)  # the mechanism's rows; the driving constraint is the last one
-        return (
-            u,
-            u_power,
-            jnp.max(jnp.abs(mechanism.constraints(q_, t_))),
-            jnp.max(jnp.abs(jacobian[rows] @ flat_v)),
-            jnp.max(jnp.abs(jacobian[rows] @ a.reshape(-1) + curvature[rows])),
-        )
+        mechanism_rows = (jacobian[:-1], curvature[:-1])  # the driving constraint is the last row
+        return (u, u_power, *_max_violations(mechanism, t_, q_, v_, a, mechanism_rows))
 
     return jax.lax.map(lambda sample: one(*sample), (t, q, v), batch_size=64)  # bounded memory: C × N Jacobians
 
