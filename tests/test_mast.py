@@ -168,3 +168,17 @@ def test_learned_control_tracks_the_speed_and_approaches_the_exact_pull():
     assert abs(deployment.deployment_time - mast.deployment_time) < 1e-2
     exact_u = np.interp(deployment.t, exact.t, exact.u)
     assert np.abs(deployment.u - exact_u).max() < 0.05 * np.abs(exact_u).max()
+
+
+def test_training_times_cover_the_deployment_uniformly_or_at_chebyshev_points():
+    from mdann.control import training_times
+
+    uniform = np.asarray(training_times(10.0, 11))
+    np.testing.assert_allclose(uniform, np.arange(11.0), atol=1e-12)
+    chebyshev = np.asarray(training_times(10.0, 11, "chebyshev"))
+    assert chebyshev[0] == pytest.approx(0.0, abs=1e-12) and chebyshev[-1] == pytest.approx(10.0)
+    gaps = np.diff(chebyshev)
+    assert np.all(gaps > 0) and gaps[0] < gaps[5] and gaps[-1] < gaps[5]  # denser at both ends
+    np.testing.assert_allclose(gaps, gaps[::-1], rtol=1e-12)  # symmetric about T/2
+    with pytest.raises(ConfigurationError, match="sampling must be one of"):
+        training_times(10.0, 11, "random")

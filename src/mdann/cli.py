@@ -162,6 +162,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     mast.add_argument("--adam-steps", type=_non_negative_int, default=300, help="learned: Adam steps (default 300)")
     mast.add_argument("--lbfgs-steps", type=_non_negative_int, default=800, help="learned: L-BFGS steps after Adam (default 800)")
+    mast.add_argument("--sampling", choices=("uniform", "chebyshev"), default="uniform",
+                      help="learned: where the speed is scored, uniform or Chebyshev points in time (default uniform)")
     mast.add_argument("--seed", type=_non_negative_int, default=0, help="learned: network seed (default 0)")
     mast.add_argument("--consistent-mass", action="store_true", help="consistent bar mass matrix instead of lumped masses")
     mast.add_argument("--theta0", type=_positive_float, default=10.0, help="initial rod angle to the horizontal, degrees (default 10)")
@@ -358,7 +360,9 @@ def command_mast(args: argparse.Namespace) -> int:
                 bar.n = record["step"] + (args.adam_steps if record["phase"] == "lbfgs" else 0)
                 bar.set_postfix(phase=record["phase"], loss=f"{record['loss']:.2e}", refresh=True)
 
-            training = learn_control(mast, adam_steps=args.adam_steps, lbfgs_steps=args.lbfgs_steps, seed=args.seed, report=progress)
+            training = learn_control(
+                mast, adam_steps=args.adam_steps, lbfgs_steps=args.lbfgs_steps, sampling=args.sampling, seed=args.seed, report=progress
+            )
         deployment = deploy(mast, training.network, dt=args.dt)
         exact_u = np.interp(deployment.t, exact.t, exact.u)
         deployment.details.update({
@@ -367,6 +371,7 @@ def command_mast(args: argparse.Namespace) -> int:
             "final_loss": training.history[-1]["loss"] if training.history else None,
             "adam_steps": args.adam_steps,
             "lbfgs_steps": args.lbfgs_steps,
+            "sampling": args.sampling,
         })
     summary = deployment.summary()
     if args.out is not None:

@@ -246,6 +246,20 @@ def _controlled(mast: ScissorMast, control) -> ScissorMast:
     return ScissorMast(**mast.parameters(), control=control)
 
 
+SAMPLINGS = ("uniform", "chebyshev")
+
+
+def training_times(deployment_time: float, samples: int, sampling: str = "uniform") -> Array:
+    """The times at which the learned control's speed is scored on ``[0, T]``: uniform, or Chebyshev
+    points (denser towards both ends). With uniform samples the worst speed error of a trained control
+    sits in the last 0.15 s before full extension; Chebyshev points lower it (benchmarks/RESULTS.md)."""
+    if sampling not in SAMPLINGS:
+        raise ConfigurationError(f"sampling must be one of {', '.join(SAMPLINGS)}, got {sampling!r}")
+    if sampling == "uniform":
+        return jnp.linspace(0.0, deployment_time, samples)
+    return 0.5 * deployment_time * (1.0 - jnp.cos(jnp.pi * jnp.linspace(0.0, 1.0, samples)))
+
+
 def _speed_loss(params, static, mast: ScissorMast, kkt: AbstractKKTSolver, q0, v0, ts, rtol: float, atol: float):
     """Mean squared relative error of the top corners' vertical speed on ``ts`` (the mast moves only
     under ``u_θ`` and the load; no driving constraint)."""
@@ -276,6 +290,7 @@ def learn_control(
     lbfgs_steps: int = 800,
     lr: float = 3e-3,
     samples: int = 72,
+    sampling: str = "uniform",
     seed: int = 0,
     rtol: float = 1e-10,
     atol: float = 1e-12,
@@ -292,7 +307,7 @@ def learn_control(
     free = _mechanism(mast)
     q0, v0 = mast.initial_state()
     kkt = choose_kkt_solver(free, q0)
-    ts = jnp.linspace(0.0, mast.deployment_time, samples)
+    ts = training_times(mast.deployment_time, samples, sampling)
     network = ControlNetwork(mast.deployment_time, 100.0 * mast.units, width=width, depth=depth, scales=scales, key=jax.random.PRNGKey(seed))
     params, static = eqx.partition(network, eqx.is_inexact_array)
 
