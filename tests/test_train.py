@@ -15,6 +15,7 @@ from mdann.rollout import Integrator
 from mdann.train import (
     TrainConfig,
     build_model,
+    choose_integrator,
     integrator_floor,
     load_run,
     loss_scales,
@@ -46,6 +47,19 @@ def test_integrator_floor_ranks_integrators(tiny_datasets):
     coarse = integrator_floor(double, windows, Integrator("rk4", 1), scales)["mean"]
     fine = integrator_floor(double, windows, Integrator("rk4", 4), scales)["mean"]
     assert fine < coarse / 100  # RK4's error falls as h⁴: four substeps cut it by ≈ 4⁴
+    loose = integrator_floor(double, windows, Integrator("dopri5", rtol=1e-3, atol=1e-5), scales)["mean"]
+    tight = integrator_floor(double, windows, Integrator("dopri5", rtol=1e-6, atol=1e-8), scales)["mean"]
+    assert tight < loose / 100  # dopri5's local error control: 1000× tighter tolerances, ≳ 1000^(5/4)× lower floor
+
+
+def test_dopri5_tolerances_are_the_configured_ones(tiny_datasets):
+    _, double = tiny_datasets["double"]
+    windows = make_windows(double.train.q, double.train.v, double.train.t, 5)
+    scales = loss_scales(double.train.q, double.train.v, "std")
+    chosen, floor = choose_integrator(TrainConfig(model="clnn", integrator="dopri5", rtol=1e-4, atol=1e-6), double, windows, scales, lambda _: None)
+    assert (chosen.method, chosen.rtol, chosen.atol) == ("dopri5", 1e-4, 1e-6) and floor["integrator"] == "dopri5 rtol 0.0001 atol 1e-06"
+    default, _ = choose_integrator(TrainConfig(model="clnn", integrator="dopri5"), double, windows, scales, lambda _: None)
+    assert (default.rtol, default.atol) == (1e-6, 1e-8)
 
 
 def mean_window_loss(model, dataset, config):
@@ -112,7 +126,8 @@ def test_run_directory_misuse_is_refused(tiny_datasets, tmp_path):
 @pytest.mark.parametrize(
     "change, message",
     [({"steps": 0}, "steps must be a positive"), ({"batch": -1}, "batch must be a positive"), ({"lr": 0.0}, "lr must be positive"),
-     ({"dtype": "float16"}, "dtype must be one of"), ({"window": 1}, "at least 2 samples"), ({"integrator": "euler"}, "integrator must be one of")],
+     ({"dtype": "float16"}, "dtype must be one of"), ({"window": 1}, "at least 2 samples"), ({"integrator": "euler"}, "integrator must be one of"),
+     ({"rtol": 1e-4}, "tolerance of --integrator dopri5, not of 'auto'"), ({"integrator": "dopri5", "atol": -1.0}, "atol must be positive")],
 )
 def test_config_validation(change, message):
     with pytest.raises(mdann.ConfigurationError, match=message):

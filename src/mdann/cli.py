@@ -109,6 +109,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--dtype", choices=["float32", "float64"], default="float32")
     train.add_argument("--integrator", choices=["auto", "rk4", "dopri5"], default="auto", help="training integrator (default: by floor)")
     train.add_argument("--substeps", type=_positive_int, default=1, help="RK4 substeps per sample interval with --integrator rk4")
+    train.add_argument("--rtol", type=_positive_float, default=None, help="relative tolerance with --integrator dopri5 (default 1e-6)")
+    train.add_argument("--atol", type=_positive_float, default=None, help="absolute tolerance with --integrator dopri5 (default 1e-8)")
     train.add_argument("--option", action="append", metavar="NAME=VALUE", help="model option, e.g. width=128 (repeatable)")
     train.add_argument("--checkpoint-every", type=_positive_int, default=500)
     train.add_argument("--log-every", type=_positive_int, default=10)

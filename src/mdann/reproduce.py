@@ -171,16 +171,21 @@ def prepare_setting(setting: Setting, preset: Preset, directory: str, batch: int
     the integrator floor (the same for every model; stored beside the dataset)."""
     from mdann.data import ensure_dataset
     from mdann.systems import make_system
-    from mdann.train import TrainConfig, choose_integrator, loss_scales, make_windows
+    from mdann.train import AUTO_CANDIDATES, TrainConfig, choose_integrator, loss_scales, make_windows
 
     started = time.perf_counter()
     system = make_system(setting.system, dict(setting.parameters))
     dataset, reused = ensure_dataset(system, _dataset_config(preset), directory)
     record_path = Path(directory) / INTEGRATOR_FILE
     config = TrainConfig(model="clnn", batch=batch)
+    candidates = [candidate.describe() for candidate in AUTO_CANDIDATES]
     if record_path.exists():
         record = json.loads(record_path.read_text())
-        if record.get("dataset_fingerprint") == dataset.fingerprint and record.get("batch") == batch:
+        if (
+            record.get("dataset_fingerprint") == dataset.fingerprint
+            and record.get("batch") == batch
+            and record.get("candidates") == candidates
+        ):
             return {**record, "dataset_reused": reused, "reused": True, "seconds": time.perf_counter() - started}
     windows = make_windows(dataset.train.q, dataset.train.v, dataset.train.t, config.window)
     scales = loss_scales(dataset.train.q, dataset.train.v, config.loss_scale)
@@ -190,6 +195,7 @@ def prepare_setting(setting: Setting, preset: Preset, directory: str, batch: int
         "integrator": dataclasses.asdict(integrator),
         "floor": floor,
         "batch": batch,
+        "candidates": candidates,
         "dataset_fingerprint": dataset.fingerprint,
         "dataset_reused": reused,
     }
@@ -215,6 +221,8 @@ def training_config(task: TrainingTask):
         seeds=task.seeds,
         integrator=task.integrator.method,
         substeps=task.integrator.substeps,
+        rtol=task.integrator.rtol if task.integrator.method == "dopri5" else None,
+        atol=task.integrator.atol if task.integrator.method == "dopri5" else None,
         log_every=10,
         checkpoint_every=max(10, min(500, task.steps // 4)),
     )

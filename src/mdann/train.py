@@ -39,7 +39,16 @@ CHECKPOINT_VERSION = 1
 DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
 BOOKKEEPING = ("checkpoint_every", "log_every")  # options that do not change the numbers; free on resume
 MAX_FAULTS = 8  # non-finite steps tolerated (each skipped, learning rate halved) before a run stops
-AUTO_CANDIDATES = (Integrator("rk4", 1), Integrator("rk4", 2), Integrator("rk4", 4), Integrator("rk4", 8), Integrator("dopri5", rtol=1e-6, atol=1e-8))
+DOPRI5_DEFAULT = Integrator("dopri5", rtol=1e-6, atol=1e-8)  # the finest candidate; --integrator dopri5
+AUTO_CANDIDATES = (
+    Integrator("rk4", 1),
+    Integrator("rk4", 2),
+    Integrator("rk4", 4),
+    Integrator("rk4", 8),
+    Integrator("dopri5", rtol=1e-4, atol=1e-6),
+    Integrator("dopri5", rtol=1e-5, atol=1e-7),
+    DOPRI5_DEFAULT,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,8 +60,9 @@ class TrainConfig:
     parameters are stacked along a leading axis.
 
     ``integrator="auto"`` measures the integrator floor of each candidate (RK4 with 1, 2, 4, 8
-    substeps, then dopri5) and takes the first whose mean floor is at most ``floor_target`` and whose
-    worst window is at most ``1000 × floor_target``.
+    substeps, then dopri5 at rtol 1e-4, 1e-5, 1e-6, cheapest first) and takes the first whose mean
+    floor is at most ``floor_target`` and whose worst window is at most ``1000 × floor_target``.
+    ``rtol``/``atol`` set the tolerances of ``integrator="dopri5"`` (default 1e-6 / 1e-8).
     """
 
     model: str
@@ -68,6 +78,8 @@ class TrainConfig:
     dtype: str = "float32"
     integrator: str = "auto"
     substeps: int = 1
+    rtol: float | None = None
+    atol: float | None = None
     floor_target: float = 1e-7
     seed: int = 0
     seeds: int = 1
@@ -85,6 +97,14 @@ class TrainConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ConfigurationError(f"{name.replace('_', '-')} must be positive and finite, got {value!r}")
+        for name in ("rtol", "atol"):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            if self.integrator != "dopri5":
+                raise ConfigurationError(f"--{name} sets the tolerance of --integrator dopri5, not of {self.integrator!r}")
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ConfigurationError(f"{name} must be positive and finite, got {value!r}")
         for name in ("weight_decay", "clip"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
@@ -183,7 +203,13 @@ def choose_integrator(
     if config.integrator == "rk4":
         candidates: tuple[Integrator, ...] = (Integrator("rk4", config.substeps),)
     elif config.integrator == "dopri5":
-        candidates = (AUTO_CANDIDATES[-1],)
+        candidates = (
+            Integrator(
+                "dopri5",
+                rtol=DOPRI5_DEFAULT.rtol if config.rtol is None else config.rtol,
+                atol=DOPRI5_DEFAULT.atol if config.atol is None else config.atol,
+            ),
+        )
     else:
         candidates = AUTO_CANDIDATES
     for candidate in candidates:
