@@ -145,18 +145,24 @@ def main() -> None:
     started = time.perf_counter()
     compiled = step.lower(*arguments).compile()
     jax_compile = time.perf_counter() - started
+    xla_default = step.lower(*arguments).compile(compiler_options=runtime.XLA_CPU_DEFAULTS)  # without mdann's XLA flags
     flops = 16 * right_hand_side_flops(params, static, jax_batches[0][0][:, 0], jax_batches[0][1][:, 0])  # RK4: 4 steps × 4 stages
     jax_first_loss = float(step(*arguments)[3])
-    state = {"params": params, "opt": optimizer.init(params), "k": 0}
 
-    def jax_step():
-        k = state["k"] % len(jax_batches)
-        out = step(state["params"], static, state["opt"], guard, jnp.asarray(k, jnp.int32), *jax_batches[k], times, scale_q, scale_v)
-        jax.block_until_ready(out)
-        state["params"], state["opt"], state["k"] = out[0], out[1], state["k"] + 1
+    def jax_stepper(program):
+        state = {"params": params, "opt": optimizer.init(params), "k": 0}
 
-    for _ in range(2):
-        jax_step()
+        def one_step():
+            k = state["k"] % len(jax_batches)
+            out = program(state["params"], static, state["opt"], guard, jnp.asarray(k, jnp.int32), *jax_batches[k], times, scale_q, scale_v)
+            jax.block_until_ready(out)
+            state["params"], state["opt"], state["k"] = out[0], out[1], state["k"] + 1
+
+        for _ in range(2):
+            one_step()
+        return one_step
+
+    jax_step, jax_step_xla_default = jax_stepper(compiled), jax_stepper(xla_default)
 
 
     # PyTorch + torchdiffeq
@@ -195,14 +201,17 @@ def main() -> None:
     torch_step()
 
     # interleaved rounds, so that drifts of a shared machine hit every variant alike
-    rounds: dict[str, list[float]] = {"jax": [], "torch": [], "torch1": []}
+    rounds: dict[str, list[float]] = {"jax": [], "jax_xla_default": [], "torch": [], "torch1": []}
     for _ in range(args.rounds):
         rounds["jax"].append(median_seconds(jax_step, args.repeats))
+        rounds["jax_xla_default"].append(median_seconds(jax_step_xla_default, args.repeats))
         rounds["torch"].append(median_seconds(torch_step, args.repeats))
         torch.set_num_threads(1)
         rounds["torch1"].append(median_seconds(torch_step, args.repeats))
         torch.set_num_threads(args.threads)
-    jax_seconds, torch_seconds, torch_one_thread = (float(np.median(rounds[k])) for k in ("jax", "torch", "torch1"))
+    jax_seconds, jax_xla_default_seconds, torch_seconds, torch_one_thread = (
+        float(np.median(rounds[k])) for k in ("jax", "jax_xla_default", "torch", "torch1")
+    )
 
     # matrix-multiply peak (f32, 2048²)
     a = jnp.ones((2048, 2048), jnp.float32)
@@ -237,6 +246,8 @@ def main() -> None:
         "| training step | ms (median) | ratio to PyTorch | GFLOP/s | compile / first step s |",
         "|---|---|---|---|---|",
         f"| mdann (JAX) | {1e3 * jax_seconds:.1f} | {jax_seconds / torch_seconds:.2f} | {flops / jax_seconds / 1e9:.1f} | {jax_compile:.1f} |",
+        f"| mdann without its XLA flags (XLA's default fusions) | {1e3 * jax_xla_default_seconds:.1f} | {jax_xla_default_seconds / torch_seconds:.2f} "
+        f"| {flops / jax_xla_default_seconds / 1e9:.1f} | |",
         f"| PyTorch + torchdiffeq, {args.threads} threads | {1e3 * torch_seconds:.1f} | 1.00 | {flops / torch_seconds / 1e9:.1f} | {torch_first:.1f} |",
         f"| PyTorch + torchdiffeq, 1 thread | {1e3 * torch_one_thread:.1f} | {torch_one_thread / torch_seconds:.2f} | {flops / torch_one_thread / 1e9:.1f} | |",
         "",

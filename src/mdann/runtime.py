@@ -10,6 +10,13 @@ from pathlib import Path
 
 CACHE_ENVIRONMENT_VARIABLE = "MDANN_COMPILATION_CACHE"
 
+# XLA:CPU hands each dot product to YNNPACK, as by default, but not reductions: XLA's default
+# (INDIVIDUAL_DOT,REDUCE) sends the training step's bias-gradient sums to YNNPACK, where they run
+# slower than XLA's own loops. Measured in one process on 2 cores: the CLNN training step 103 -> 81 ms,
+# MDANN's 479 -> 415 ms (benchmarks/RESULTS.md). A value the user sets in XLA_FLAGS wins.
+XLA_CPU_FLAGS = {"xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE_INDIVIDUAL_DOT"}
+XLA_CPU_DEFAULTS = {"xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE_INDIVIDUAL_DOT,LIBRARY_FUSION_TYPE_REDUCE"}
+
 
 def compilation_cache_dir() -> Path | None:
     """Where compiled XLA programs are kept between runs: ``$MDANN_COMPILATION_CACHE`` if set
@@ -21,8 +28,20 @@ def compilation_cache_dir() -> Path | None:
     return Path(base) / "mdann" / "jax"
 
 
+def add_xla_flags(flags: dict[str, str] = XLA_CPU_FLAGS) -> None:
+    """Append ``flags`` to ``$XLA_FLAGS`` (those not already set there). XLA reads the variable when
+    JAX creates its first backend, so this takes effect only before the first computation; it is
+    inherited by worker processes."""
+    current = os.environ.get("XLA_FLAGS", "")
+    added = [f"--{name}={value}" for name, value in flags.items() if f"--{name}" not in current]
+    if added:
+        os.environ["XLA_FLAGS"] = " ".join([current, *added]).strip()
+
+
 def configure(*, float64: bool = True, persistent_cache: bool = True) -> None:
-    """Turn on float64 and JAX's persistent compilation cache, so repeated runs skip recompiling."""
+    """Set mdann's XLA:CPU flags, turn on float64 and JAX's persistent compilation cache, so
+    repeated runs skip recompiling."""
+    add_xla_flags()
     import jax
 
     jax.config.update("jax_enable_x64", float64)
