@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from mdann import paper
+from mdann import reproduce as reproduce_module
 from mdann.cli import main
 from mdann.reproduce import EXPERIMENTS, MODEL_ORDER, TrainingTask, prepare_setting, preset, reproduce, training_config
 from mdann.rollout import Integrator
@@ -133,3 +134,21 @@ def test_table3_smoke_reports_the_exact_deployments(tmp_path):
     report = (tmp_path / "report.md").read_text()
     assert "Table 3" in report and "figures/table3_n1_exact.png" in report
     assert (tmp_path / "figures" / "table3_n2_exact.png").read_bytes()[:8] == PNG_MAGIC
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two cores")
+def test_workers_are_pinned_one_per_core():
+    cores = sorted(os.sched_getaffinity(0))
+    assert reproduce_module.worker_cores(len(cores)) == tuple(cores)
+    assert reproduce_module.worker_cores(1) == ()  # a lone worker keeps every core for XLA's threads
+    with reproduce_module.worker_pool(2) as pool:
+        # two tasks that overlap in time, so that both workers answer
+        affinities = list(pool.map(_affinity_after, [1.0, 1.0]))
+    assert sorted(affinities) == [[cores[0]], [cores[1]]]
+
+
+def _affinity_after(seconds: float) -> list[int]:
+    import time
+
+    time.sleep(seconds)
+    return sorted(os.sched_getaffinity(0))

@@ -153,11 +153,34 @@ class TrainingTask:
         return self.steps * self.batch / 200 * _STEP_SECONDS.get((self.setting.system, self.model), 0.5)
 
 
-def _worker_start() -> None:
+def worker_cores(workers: int) -> tuple[int, ...]:
+    """The cores to pin worker processes to, one each in turn: all this process may use when there
+    are at least as many workers as cores, else none (a lone worker keeps XLA's threads on every core)."""
+    available = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    return tuple(available) if len(available) > 1 and workers >= len(available) else ()
+
+
+def _worker_start(started_workers: Any = None, cores: tuple[int, ...] = ()) -> None:
+    """Configure JAX in a worker process; pinned to one core when ``cores`` are given, so that XLA
+    sizes its thread pool to that core and the concurrent trainings do not contend for both
+    (two MDANN trainings on 2 cores: 0.39 s per step each pinned, 0.43–0.45 s not)."""
     from mdann import runtime
 
+    if cores and started_workers is not None:
+        with started_workers.get_lock():
+            index = started_workers.value
+            started_workers.value += 1
+        os.sched_setaffinity(0, {cores[index % len(cores)]})
     runtime.configure()
     runtime.interrupt_on_termination()
+
+
+def worker_pool(workers: int) -> concurrent.futures.ProcessPoolExecutor:
+    """``workers`` spawned processes (JAX is not fork-safe) with JAX configured, each pinned to its
+    own core when there is one per worker (:func:`worker_cores`)."""
+    context = multiprocessing.get_context("spawn")
+    pinning = (context.Value("i", 0), worker_cores(workers))
+    return concurrent.futures.ProcessPoolExecutor(workers, mp_context=context, initializer=_worker_start, initargs=pinning)
 
 
 def _dataset_config(preset: Preset):
@@ -441,8 +464,7 @@ def reproduce(
     started = time.perf_counter()
     with _io.DirectoryLock(out):
         state = _read_state(out, chosen, seeds)
-        context = multiprocessing.get_context("spawn")  # JAX is not fork-safe
-        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context, initializer=_worker_start) as pool:
+        with worker_pool(workers) as pool:
             say(f"preparing {len(settings)} dataset(s) in {out / 'data'}")
             prepared = {}
             jobs = {pool.submit(prepare_setting, s, chosen, str(out / "data" / s.key), chosen.batch): s for s in settings}
