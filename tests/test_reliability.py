@@ -295,3 +295,54 @@ def test_the_same_command_gives_identical_metrics(tiny_datasets, tmp_path, monke
     assert outputs[0][0] == outputs[1][0]
     assert outputs[0][1] == outputs[1][1]
     assert json.loads(outputs[0][0])["mse_q"]["mean"] > 0
+
+
+_LONG_REPRODUCTION = """
+import sys
+from mdann import reproduce
+reproduce.PRESETS["long"] = reproduce.Preset("long", "a reproduction that runs until stopped", 10, 5, 1_000_000, batch=20)
+from mdann.cli import main
+sys.exit(main(["reproduce", "table1", "--preset", "long", "--out", sys.argv[1], "--models", "node,mechanics-nn"]))
+"""
+
+
+def _running_workers(parent: int | None = None, among: list[int] | None = None) -> list[int]:
+    """Pool worker processes (children of ``parent``, or those of ``among``) that are alive (not zombies)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or (among is not None and int(entry.name) not in among):
+            continue
+        try:
+            state, ppid = (entry / "stat").read_text().rsplit(")", 1)[1].split()[:2]
+            command = (entry / "cmdline").read_bytes()
+        except (OSError, ValueError):
+            continue
+        if state != "Z" and b"spawn_main" in command and (parent is None or int(ppid) == parent):
+            found.append(int(entry.name))
+    return found
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_sigterm_to_a_reproduction_checkpoints_and_stops_every_worker(tmp_path):
+    """A stop sent to the main process only (a scheduler's kill) reaches the workers: each running
+    training checkpoints, no queued task starts, and nothing is left running."""
+    out = tmp_path / "long"
+    process = subprocess.Popen([sys.executable, "-c", _LONG_REPRODUCTION, str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    runs = [out / "runs" / "coupled-pendulum" / model / "history.jsonl" for model in ("node", "mechanics-nn")]
+    logged = lambda path: path.exists() and path.read_text().count("\n") >= 1  # noqa: E731  (a step is done)
+    deadline = time.monotonic() + 240
+    while not all(logged(path) for path in runs) and time.monotonic() < deadline and process.poll() is None:
+        time.sleep(0.2)
+    assert all(logged(path) for path in runs), process.communicate()[1][-2000:]
+    workers = _running_workers(parent=process.pid)
+    assert len(workers) == 2
+    process.send_signal(signal.SIGTERM)
+    _, stderr = process.communicate(timeout=120)
+    assert process.returncode == 130 and "Traceback" not in stderr, stderr[-2000:]
+    for path in runs:
+        step = read_checkpoint_header(path.parent / CHECKPOINT)["step"]
+        assert 0 < step < 1_000_000
+        assert f"interrupted: step {step} checkpointed" in (path.parent / "train.log").read_text()
+    time.sleep(1.0)
+    assert _running_workers(among=workers) == []
+    assert not (out / _io.LOCK_FILE).exists()

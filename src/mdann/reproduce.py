@@ -16,10 +16,12 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
+import functools
 import json
 import multiprocessing
 import os
 import platform
+import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -172,15 +174,62 @@ def _worker_start(started_workers: Any = None, cores: tuple[int, ...] = ()) -> N
             started_workers.value += 1
         os.sched_setaffinity(0, {cores[index % len(cores)]})
     runtime.configure()
-    runtime.interrupt_on_termination()
+    signal.signal(signal.SIGTERM, _stop_worker)
+    signal.signal(signal.SIGINT, _stop_worker)
 
 
-def worker_pool(workers: int) -> concurrent.futures.ProcessPoolExecutor:
+_worker_state = {"task_running": False, "stopping": False}
+
+
+def _stop_worker(signum, frame) -> None:
+    """SIGTERM / SIGINT in a worker: interrupt the running task (a training checkpoints and stops),
+    refuse any later one, and leave at once when idle (nothing to save)."""
+    _worker_state["stopping"] = True
+    if _worker_state["task_running"]:
+        raise KeyboardInterrupt
+    os._exit(130)
+
+
+def _worker_task(function: Callable[..., Any]) -> Callable[..., Any]:
+    """Mark ``function`` as a worker task for :func:`_stop_worker`."""
+
+    @functools.wraps(function)
+    def task(*args: Any) -> Any:
+        if _worker_state["stopping"]:
+            raise KeyboardInterrupt
+        _worker_state["task_running"] = True
+        try:
+            return function(*args)
+        finally:
+            _worker_state["task_running"] = False
+
+    return task
+
+
+class WorkerPool(concurrent.futures.ProcessPoolExecutor):
+    """Worker processes that stop with their parent: when the block is left by an exception
+    (Ctrl-C, SIGTERM), queued tasks are cancelled and every worker gets SIGTERM, so running
+    trainings write their checkpoints and stop instead of the pool waiting for all of them."""
+
+    def __exit__(self, kind, value, traceback):
+        if kind is None:
+            return super().__exit__(kind, value, traceback)
+        workers = list((getattr(self, "_processes", None) or {}).values())  # no public list; shutdown clears it
+        self.shutdown(wait=False, cancel_futures=True)
+        for worker in workers:
+            if worker.is_alive():
+                worker.terminate()
+        for worker in workers:
+            worker.join(timeout=120)
+        return False
+
+
+def worker_pool(workers: int) -> WorkerPool:
     """``workers`` spawned processes (JAX is not fork-safe) with JAX configured, each pinned to its
     own core when there is one per worker (:func:`worker_cores`)."""
     context = multiprocessing.get_context("spawn")
     pinning = (context.Value("i", 0), worker_cores(workers))
-    return concurrent.futures.ProcessPoolExecutor(workers, mp_context=context, initializer=_worker_start, initargs=pinning)
+    return WorkerPool(workers, mp_context=context, initializer=_worker_start, initargs=pinning)
 
 
 def _dataset_config(preset: Preset):
@@ -189,6 +238,7 @@ def _dataset_config(preset: Preset):
     return DatasetConfig(n_train=preset.n_train, n_test=preset.n_test, t_test=preset.t_test)
 
 
+@_worker_task
 def prepare_setting(setting: Setting, preset: Preset, directory: str, batch: int) -> dict[str, Any]:
     """Generate (or reuse) the dataset of ``setting`` and choose its training integrator once, by
     the integrator floor (the same for every model; stored beside the dataset)."""
@@ -251,6 +301,7 @@ def training_config(task: TrainingTask):
     )
 
 
+@_worker_task
 def train_and_evaluate(task: TrainingTask) -> dict[str, Any]:
     """Train ``task.model`` (resuming a checkpoint, skipping a finished run), then evaluate it
     unless ``metrics.json`` already scores this checkpoint."""
@@ -297,6 +348,7 @@ class MastTask:
         return {"units": self.units, "control": self.control, "control_steps": list(self.control_steps) if self.control == "learned" else None}
 
 
+@_worker_task
 def run_mast_task(task: MastTask) -> dict[str, Any]:
     """Deploy the mast with the exact or a learned control; write its summary and figure (skipped
     when the summary of the same configuration is on disk)."""
