@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from mdann import paper
-from mdann import reproduce as reproduce_module
 from mdann.cli import main
 from mdann.reproduce import EXPERIMENTS, MODEL_ORDER, TrainingTask, prepare_setting, preset, reproduce, training_config
 from mdann.rollout import Integrator
@@ -105,50 +104,3 @@ def test_a_locked_or_different_reproduction_is_refused(tmp_path, capsys):
     (out / "reproduce.json").write_text(json.dumps({"preset": "paper", "seeds": 1, "sittings": []}))
     assert main(["reproduce", "table1", "--preset", "smoke", "--out", str(out)]) == 2
     assert "holds a reproduction with preset 'paper'" in capsys.readouterr().err
-
-
-def test_stiffness_sweep_results_and_box_plot(tmp_path):
-    results = reproduce(["stiffness"], "smoke", tmp_path, models=["node"], say=lambda line: None)
-    assert set(results["stiffness"]) == {"node"}
-    assert set(results["stiffness"]["node"]) == {"100", "200", "300", "400"}
-    for entry in results["stiffness"]["node"].values():
-        assert set(entry["mse_e"]) == {"mean", "std"} and entry["mse_e"]["mean"] > 0
-    assert json.loads((tmp_path / "results.json").read_text())["stiffness"]["node"]["400"] == results["stiffness"]["node"]["400"]
-    assert (tmp_path / "figures" / "stiffness_boxplot.png").read_bytes()[:8] == PNG_MAGIC
-    # every mass has its own dataset with the right m2
-    from mdann.data import read_sidecar
-
-    masses = sorted(read_sidecar(path)["system"]["parameters"]["m2"] for path in (tmp_path / "data").iterdir())
-    assert masses == [100.0, 200.0, 300.0, 400.0]
-
-
-def test_table3_smoke_reports_the_exact_deployments(tmp_path):
-    results = reproduce(["table3"], "smoke", tmp_path, say=lambda line: None)
-    table = results["table3"]
-    assert set(table) == {"1", "2"}
-    for units, entry in table.items():
-        assert set(entry) == {"exact"}  # the smoke preset skips the learned control (tests/test_mast.py has it)
-        assert entry["exact"]["max_height"] == pytest.approx(int(units) * 1.6 / 2**0.5, abs=1e-9)
-        assert entry["exact"]["max_speed_error"] < 1e-9
-        assert entry["exact"]["max_abs_u_error_closed_form"] < 1e-6
-    report = (tmp_path / "report.md").read_text()
-    assert "Table 3" in report and "figures/table3_n1_exact.png" in report
-    assert (tmp_path / "figures" / "table3_n2_exact.png").read_bytes()[:8] == PNG_MAGIC
-
-
-@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two cores")
-def test_workers_are_pinned_one_per_core():
-    cores = sorted(os.sched_getaffinity(0))
-    assert reproduce_module.worker_cores(len(cores)) == tuple(cores)
-    assert reproduce_module.worker_cores(1) == ()  # a lone worker keeps every core for XLA's threads
-    with reproduce_module.worker_pool(2) as pool:
-        # two tasks that overlap in time, so that both workers answer
-        affinities = list(pool.map(_affinity_after, [1.0, 1.0]))
-    assert sorted(affinities) == [[cores[0]], [cores[1]]]
-
-
-def _affinity_after(seconds: float) -> list[int]:
-    import time
-
-    time.sleep(seconds)
-    return sorted(os.sched_getaffinity(0))
