@@ -162,13 +162,13 @@ def worker_cores(workers: int) -> tuple[int, ...]:
     return tuple(available) if len(available) > 1 and workers >= len(available) else ()
 
 
-def _worker_start(started_workers: Any = None, cores: tuple[int, ...] = ()) -> None:
+def _worker_start(started_workers: Any, cores: tuple[int, ...]) -> None:
     """Configure JAX in a worker process; pinned to one core when ``cores`` are given, so that XLA
     sizes its thread pool to that core and the concurrent trainings do not contend for both
     (two MDANN trainings on 2 cores: 0.39 s per step each pinned, 0.43–0.45 s not)."""
     from mdann import runtime
 
-    if cores and started_workers is not None:
+    if cores:
         with started_workers.get_lock():
             index = started_workers.value
             started_workers.value += 1

@@ -93,18 +93,15 @@ class TrainConfig:
                 raise ConfigurationError(f"{name.replace('_', '-')} must be a positive integer, got {value!r}")
         if self.window < 2:
             raise ConfigurationError(f"window must hold at least 2 samples, got {self.window}")
-        for name in ("lr", "floor_target"):
+        for name in ("rtol", "atol"):
+            if getattr(self, name) is not None and self.integrator != "dopri5":
+                raise ConfigurationError(f"--{name} sets the tolerance of --integrator dopri5, not of {self.integrator!r}")
+        for name in ("lr", "floor_target", "rtol", "atol"):
             value = getattr(self, name)
+            if value is None and name in ("rtol", "atol"):
+                continue
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ConfigurationError(f"{name.replace('_', '-')} must be positive and finite, got {value!r}")
-        for name in ("rtol", "atol"):
-            value = getattr(self, name)
-            if value is None:
-                continue
-            if self.integrator != "dopri5":
-                raise ConfigurationError(f"--{name} sets the tolerance of --integrator dopri5, not of {self.integrator!r}")
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ConfigurationError(f"{name} must be positive and finite, got {value!r}")
         for name in ("weight_decay", "clip"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
