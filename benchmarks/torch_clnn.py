@@ -106,7 +106,6 @@ def main() -> None:
     parser.add_argument("--no-record", action="store_true")
     args = parser.parse_args()
 
-    import jax
     import torch
     import torchdiffeq
 
