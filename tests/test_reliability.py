@@ -330,12 +330,12 @@ def test_sigterm_to_a_reproduction_checkpoints_and_stops_every_worker(tmp_path):
     process = subprocess.Popen([sys.executable, "-c", _LONG_REPRODUCTION, str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                text=True, start_new_session=True)
     try:
-        runs = [out / "runs" / "coupled-pendulum" / "node" / "history.jsonl"]
-        logged = lambda path: path.exists() and path.read_text().count("\n") >= 1  # noqa: E731  (a step is done)
+        run = out / "runs" / "coupled-pendulum" / "node"
+        logged = lambda: (run / "history.jsonl").exists() and (run / "history.jsonl").read_text().count("\n") >= 1  # noqa: E731
         deadline = time.monotonic() + 240
-        while not all(logged(path) for path in runs) and time.monotonic() < deadline and process.poll() is None:
+        while not logged() and time.monotonic() < deadline and process.poll() is None:
             time.sleep(0.2)
-        assert all(logged(path) for path in runs), "no training step was logged"
+        assert logged(), "no training step was logged"
         workers = _running_workers(parent=process.pid)
         assert workers
         process.send_signal(signal.SIGTERM)
@@ -345,10 +345,9 @@ def test_sigterm_to_a_reproduction_checkpoints_and_stops_every_worker(tmp_path):
             os.killpg(process.pid, signal.SIGKILL)
             process.wait()
     assert process.returncode == 130 and "Traceback" not in stderr, stderr[-2000:]
-    for path in runs:
-        step = read_checkpoint_header(path.parent / CHECKPOINT)["step"]
-        assert 0 < step < 1_000_000
-        assert f"interrupted: step {step} checkpointed" in (path.parent / "train.log").read_text()
+    step = read_checkpoint_header(run / CHECKPOINT)["step"]
+    assert 0 < step < 1_000_000
+    assert f"interrupted: step {step} checkpointed" in (run / "train.log").read_text()
     time.sleep(1.0)
     assert _running_workers(among=workers) == []
     assert not (out / _io.LOCK_FILE).exists()
