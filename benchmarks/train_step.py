@@ -41,6 +41,7 @@ def main() -> None:
     from mdann.models import parameter_count, trainable_mask, true_dynamics
     from mdann.train import (
         Guard, TrainConfig, batch_indices, build_model, build_optimizer, choose_integrator, loss_scales, make_step, make_windows,
+        order_by_difficulty, window_difficulty,
     )
 
     lines = ["| system | model | parameters | integrator | compile s | step ms (median) | steps/s |", "|---|---|---|---|---|---|---|"]
@@ -53,6 +54,7 @@ def main() -> None:
         windows = make_windows(dataset.train.q, dataset.train.v, dataset.train.t, 5)
         scales = loss_scales(dataset.train.q, dataset.train.v, "std")
         integrator, _ = choose_integrator(TrainConfig(model="clnn"), dataset, windows, scales, report=lambda _: None)
+        difficulty = window_difficulty(dataset, windows, integrator)  # batches ordered as in training
         times = jnp.asarray(windows.times, jnp.float32)
         scale_q, scale_v = jnp.asarray(scales[0], jnp.float32), jnp.asarray(scales[1], jnp.float32)
         for model_name in args.models:
@@ -64,7 +66,7 @@ def main() -> None:
             step = make_step(optimizer, integrator)
 
             def batch(k):
-                index = batch_indices(0, k, windows.count, config.batch)
+                index = order_by_difficulty(batch_indices(0, k, windows.count, config.batch), difficulty)
                 return jnp.asarray(windows.q[index], jnp.float32), jnp.asarray(windows.v[index], jnp.float32)
 
             started = time.perf_counter()

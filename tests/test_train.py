@@ -11,7 +11,8 @@ import pytest
 
 import mdann
 from mdann import models
-from mdann.rollout import Integrator
+from mdann.models import true_dynamics
+from mdann.rollout import Integrator, rollout_batch
 from mdann.train import (
     TrainConfig,
     build_model,
@@ -20,7 +21,9 @@ from mdann.train import (
     load_run,
     loss_scales,
     make_windows,
+    order_by_difficulty,
     train,
+    window_difficulty,
     window_losses,
 )
 
@@ -57,9 +60,32 @@ def test_dopri5_tolerances_are_the_configured_ones(tiny_datasets):
     windows = make_windows(double.train.q, double.train.v, double.train.t, 5)
     scales = loss_scales(double.train.q, double.train.v, "std")
     chosen, floor = choose_integrator(TrainConfig(model="clnn", integrator="dopri5", rtol=1e-4, atol=1e-6), double, windows, scales, lambda _: None)
-    assert (chosen.method, chosen.rtol, chosen.atol) == ("dopri5", 1e-4, 1e-6) and floor["integrator"] == "dopri5 rtol 0.0001 atol 1e-06"
+    assert (chosen.method, chosen.rtol, chosen.atol) == ("dopri5", 1e-4, 1e-6)
+    assert floor["integrator"] == "dopri5 rtol 0.0001 atol 1e-06, batch in 5 groups by difficulty"
     default, _ = choose_integrator(TrainConfig(model="clnn", integrator="dopri5"), double, windows, scales, lambda _: None)
     assert (default.rtol, default.atol) == (1e-6, 1e-8)
+
+
+def test_a_batch_solved_in_groups_is_each_group_solved_alone(tiny_datasets):
+    _, double = tiny_datasets["double"]
+    windows = make_windows(double.train.q, double.train.v, double.train.t, 5)
+    grouped = Integrator("dopri5", rtol=1e-4, atol=1e-6, groups=5)
+    assert windows.count == 16 and grouped.group_count(16) == 4 and grouped.group_count(7) == 1
+    assert Integrator("rk4", 2, groups=5).group_count(16) == 1  # fixed steps: nothing to gain
+    difficulty = window_difficulty(double, windows, grouped)
+    index = order_by_difficulty(np.arange(windows.count), difficulty)
+    assert list(difficulty[index]) == sorted(difficulty) and difficulty.max() > difficulty.min()
+    model, times = true_dynamics(double.system), jnp.asarray(windows.times)
+    q0, v0 = jnp.asarray(windows.q[index, 0]), jnp.asarray(windows.v[index, 0])
+    q, v, ok = rollout_batch(model, q0, v0, times, grouped)
+    alone = Integrator("dopri5", rtol=1e-4, atol=1e-6)
+    for rows in np.split(np.arange(16), 4):
+        q_alone, v_alone, _ = rollout_batch(model, q0[rows], v0[rows], times, alone)
+        np.testing.assert_allclose(q[rows], q_alone, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(v[rows], v_alone, rtol=1e-12, atol=1e-14)
+    assert bool(jnp.all(ok))
+    # each group meets the tolerance: positions within a few rtol of the data (the dense reference)
+    assert float(jnp.max(jnp.abs(q - windows.q[index]))) < 1e-4
 
 
 def mean_window_loss(model, dataset, config):
@@ -83,10 +109,11 @@ def test_short_training_lowers_the_loss(tiny_datasets, tmp_path, name):
     assert [h["step"] for h in history] == [10, 20, 30, 40] and all(np.isfinite(h["loss"]) for h in history)
 
 
-def test_resume_is_bit_identical_to_an_uninterrupted_run(tiny_datasets, tmp_path):
+@pytest.mark.parametrize("integrator", [{"integrator": "rk4", "substeps": 2}, {"integrator": "dopri5", "rtol": 1e-4, "atol": 1e-6}],
+                         ids=["rk4", "dopri5-groups"])
+def test_resume_is_bit_identical_to_an_uninterrupted_run(tiny_datasets, tmp_path, integrator):
     _, dataset = tiny_datasets["double"]
-    config = TrainConfig(model="clnn", options={"width": 16}, steps=12, batch=8, integrator="rk4", substeps=2,
-                         checkpoint_every=100, log_every=2)
+    config = TrainConfig(model="clnn", options={"width": 16}, steps=12, batch=8, checkpoint_every=100, log_every=2, **integrator)
     straight = train(dataset, config, tmp_path / "straight", report=lambda _: None, progress=False)
     train(dataset, config, tmp_path / "pieces", until=5, report=lambda _: None, progress=False)
     resumed = train(dataset, config, tmp_path / "pieces", resume=True, report=lambda _: None, progress=False)

@@ -9,6 +9,7 @@ the optimizer state; no pickle), ``history.jsonl`` (one JSON object per logged s
 from __future__ import annotations
 
 import dataclasses
+import functools
 import io
 import json
 import math
@@ -29,7 +30,7 @@ from mdann import _io
 from mdann.data import Dataset
 from mdann.errors import ConfigurationError, MdannError
 from mdann.models import AbstractDynamicsModel, make_model, parameter_count, trainable_mask, true_dynamics
-from mdann.rollout import Integrator, rollout_batch
+from mdann.rollout import Integrator, rollout_batch, step_counts
 
 CHECKPOINT = "checkpoint.eqx"
 HISTORY = "history.jsonl"
@@ -39,14 +40,15 @@ CHECKPOINT_VERSION = 1
 DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
 BOOKKEEPING = ("checkpoint_every", "log_every")  # options that do not change the numbers; free on resume
 MAX_FAULTS = 8  # non-finite steps tolerated (each skipped, learning rate halved) before a run stops
-DOPRI5_DEFAULT = Integrator("dopri5", rtol=1e-6, atol=1e-8)  # the finest candidate; --integrator dopri5
+DIFFICULTY_GROUPS = 5  # dopri5 solves each batch, sorted by window difficulty, in this many groups
+DOPRI5_DEFAULT = Integrator("dopri5", rtol=1e-6, atol=1e-8, groups=DIFFICULTY_GROUPS)  # the finest candidate; --integrator dopri5
 AUTO_CANDIDATES = (
     Integrator("rk4", 1),
     Integrator("rk4", 2),
     Integrator("rk4", 4),
     Integrator("rk4", 8),
-    Integrator("dopri5", rtol=1e-4, atol=1e-6),
-    Integrator("dopri5", rtol=1e-5, atol=1e-7),
+    Integrator("dopri5", rtol=1e-4, atol=1e-6, groups=DIFFICULTY_GROUPS),
+    Integrator("dopri5", rtol=1e-5, atol=1e-7, groups=DIFFICULTY_GROUPS),
     DOPRI5_DEFAULT,
 )
 
@@ -169,17 +171,54 @@ def window_losses(model, q: jax.Array, v: jax.Array, times, integrator: Integrat
 
 
 _compiled_window_losses = eqx.filter_jit(window_losses)
+_compiled_step_counts = eqx.filter_jit(step_counts)
+_difficulty_cache: dict[tuple, np.ndarray] = {}
+
+
+def window_difficulty(dataset: Dataset, windows: Windows, integrator: Integrator, *, chunk: int = 1000) -> np.ndarray | None:
+    """Solver steps the *true* dynamics take on each window alone at ``integrator``'s tolerance
+    (float64), or ``None`` when ``integrator`` does not solve batches in groups.
+
+    Sorting a batch by this number puts the few windows that need many small steps (a light bob
+    whipped round) in the same group, so that the others keep their own larger steps: 2.8× faster
+    MDANN training steps on the double pendulum (benchmarks/RESULTS.md). The batch itself, and so
+    the loss being minimized, is unchanged."""
+    if integrator.method != "dopri5" or integrator.groups == 1:
+        return None
+    key = (dataset.fingerprint, windows.count, windows.q.shape[1], integrator.rtol, integrator.atol, integrator.max_steps)
+    if key not in _difficulty_cache:
+        model = true_dynamics(dataset.system)
+        times = jnp.asarray(windows.times)
+        counts = [
+            np.asarray(_compiled_step_counts(model, jnp.asarray(windows.q[i : i + chunk, 0]), jnp.asarray(windows.v[i : i + chunk, 0]), times, integrator))
+            for i in range(0, windows.count, chunk)
+        ]
+        _difficulty_cache[key] = np.concatenate(counts)
+    return _difficulty_cache[key]
+
+
+def order_by_difficulty(index: np.ndarray, difficulty: np.ndarray | None) -> np.ndarray:
+    """The windows ``index`` (one row per seed, or one row) from easiest to hardest, ties by index."""
+    if difficulty is None:
+        return index
+    if index.ndim == 2:
+        return np.stack([order_by_difficulty(row, difficulty) for row in index])
+    return index[np.lexsort((index, difficulty[index]))]
 
 
 def integrator_floor(dataset: Dataset, windows: Windows, integrator: Integrator, scales, *, chunk: int = 200) -> dict[str, float]:
     """The loss of the *true* dynamics pushed through ``integrator`` on every window (float64), in
-    batches of ``chunk`` as in training: the best a training run with this integrator can do."""
+    random batches of ``chunk`` ordered as in training: the best a training run with this
+    integrator can do."""
     model = true_dynamics(dataset.system)
     times = jnp.asarray(windows.times)
+    difficulty = window_difficulty(dataset, windows, integrator)
+    shuffled = np.random.default_rng(0).permutation(windows.count)
     values = []
     for start in range(0, windows.count, chunk):
-        q = jnp.asarray(windows.q[start : start + chunk])
-        v = jnp.asarray(windows.v[start : start + chunk])
+        index = order_by_difficulty(shuffled[start : start + chunk], difficulty)
+        q = jnp.asarray(windows.q[index])
+        v = jnp.asarray(windows.v[index])
         values.append(np.asarray(_compiled_window_losses(model, q, v, times, integrator, jnp.asarray(scales[0]), jnp.asarray(scales[1]))))
     losses = np.concatenate(values)
     losses = np.where(np.isfinite(losses), losses, np.inf)
@@ -205,6 +244,7 @@ def choose_integrator(
                 "dopri5",
                 rtol=DOPRI5_DEFAULT.rtol if config.rtol is None else config.rtol,
                 atol=DOPRI5_DEFAULT.atol if config.atol is None else config.atol,
+                groups=DIFFICULTY_GROUPS,
             ),
         )
     else:
@@ -258,12 +298,18 @@ def build_schedule(config: TrainConfig) -> optax.Schedule:
 
 
 def build_optimizer(config: TrainConfig) -> optax.GradientTransformation:
-    schedule = build_schedule(config)
-    if config.optimizer == "adamw":
-        core = optax.adamw(schedule, weight_decay=config.weight_decay)
-    else:
-        core = optax.adam(schedule)
-    return optax.chain(optax.clip_by_global_norm(config.clip), core) if config.clip > 0 else core
+    return _optimizer(*_optimizer_settings(config))
+
+
+def _optimizer_settings(config: TrainConfig) -> tuple:
+    """The fields of ``config`` that determine the optimizer."""
+    return config.optimizer, config.lr, config.weight_decay, config.clip, config.steps
+
+
+def _optimizer(kind: str, lr: float, weight_decay: float, clip: float, steps: int) -> optax.GradientTransformation:
+    schedule = optax.cosine_decay_schedule(lr, steps)
+    core = optax.adamw(schedule, weight_decay=weight_decay) if kind == "adamw" else optax.adam(schedule)
+    return optax.chain(optax.clip_by_global_norm(clip), core) if clip > 0 else core
 
 
 def init_optimizer_state(optimizer: optax.GradientTransformation, params, seeds: int):
@@ -281,19 +327,21 @@ def batch_indices(seed: int, step: int, count: int, batch: int) -> np.ndarray:
     return permutation[position * batch : (position + 1) * batch]
 
 
-def make_step(optimizer: optax.GradientTransformation, integrator: Integrator, seeds: int = 1):
+def make_step(optimizer: optax.GradientTransformation, integrator: Integrator, seeds: int = 1, losses: Callable | None = None):
     """One compiled optimizer step: loss, gradient, clipped AdamW update, scaled by ``guard.lr_scale``
     (vectorized over stacked models, optimizer states, guards and batches when ``seeds > 1``).
+    ``losses`` computes the per-window losses (default :func:`window_losses`).
 
     A non-finite loss or gradient is caught inside the step: the parameters and optimizer state stay
     those of the last good step, the learning-rate factor is halved and the fault is counted in the
     returned :class:`Guard`; the loop reads it when it logs.
     """
+    losses = window_losses if losses is None else losses
 
     def step(params, static, opt_state, guard, step_number, q, v, times, scale_q, scale_v):
         def loss_fn(p):
             model = eqx.combine(p, static)
-            return jnp.mean(window_losses(model, q, v, times, integrator, scale_q, scale_v))
+            return jnp.mean(losses(model, q, v, times, integrator, scale_q, scale_v))
 
         loss, grads = eqx.filter_value_and_grad(loss_fn)(params)
         grad_norm = optax.tree.norm(grads)
@@ -312,6 +360,19 @@ def make_step(optimizer: optax.GradientTransformation, integrator: Integrator, s
     if seeds > 1:
         step = eqx.filter_vmap(step, in_axes=(0, 0, 0, 0, None, 0, 0, None, None, None))
     return eqx.filter_jit(step)
+
+
+def training_step(config: TrainConfig, integrator: Integrator):
+    """The compiled step of ``config`` with ``integrator`` (:func:`make_step`), shared by every
+    training in this process with the same optimizer settings, integrator and seed count: the
+    models and batches are arguments, so a sweep over systems of the same shapes (the stiffness
+    sweep in one worker) compiles each model's step once."""
+    return _shared_step(_optimizer_settings(config), integrator, config.seeds, window_losses)
+
+
+@functools.lru_cache(maxsize=16)
+def _shared_step(optimizer_settings: tuple, integrator: Integrator, seeds: int, losses: Callable):
+    return make_step(_optimizer(*optimizer_settings), integrator, seeds, losses)
 
 
 class Guard(eqx.Module):
@@ -498,7 +559,8 @@ def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: b
 
     history_path = out / HISTORY
     _io.atomic_write_bytes(history_path, "".join(line + "\n" for line in _read_history(history_path, start)).encode())
-    step_fn = make_step(optimizer, integrator, config.seeds)
+    step_fn = training_step(config, integrator)
+    difficulty = window_difficulty(dataset, windows, integrator)
     seed_list = [config.seed + i for i in range(config.seeds)]
     window_q = jnp.asarray(windows.q, dtype)
     window_v = jnp.asarray(windows.v, dtype)
@@ -538,7 +600,7 @@ def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: b
         reported_faults = int(np.max(np.asarray(guard.faults)))
         try:
             for step in range(start, stop):
-                index = jnp.asarray(np.stack([batch_indices(s, step, windows.count, config.batch) for s in seed_list]))
+                index = jnp.asarray(order_by_difficulty(np.stack([batch_indices(s, step, windows.count, config.batch) for s in seed_list]), difficulty))
                 if config.seeds == 1:
                     index = index[0]
                 new_params, new_opt_state, new_guard, loss, grad_norm = step_fn(
