@@ -71,6 +71,19 @@ def test_exact_inverse_dynamics_meets_the_closed_form(deployment_5):
     np.testing.assert_allclose(d.levels_speed[-1], 0.3 * np.arange(6) / 5, atol=1e-9)
 
 
+@pytest.mark.parametrize("count", [5, 8, 11])
+def test_chunked_map_without_a_remainder_batch_equals_a_plain_map(count):
+    from mdann.control import _map_in_chunks
+
+    samples = (jnp.linspace(0.0, 1.0, count), jnp.arange(3.0 * count).reshape(count, 3))
+    function = lambda pair: (jnp.sin(pair[0]) * jnp.sum(pair[1]), pair[1] ** 2)  # noqa: E731
+    expected = jax.lax.map(function, samples)
+    got = _map_in_chunks(function, samples, chunk=4)
+    for a, b in zip(got, expected):
+        assert a.shape == b.shape
+        np.testing.assert_allclose(a, b, rtol=1e-14)
+
+
 def test_summary_is_json_with_sampled_u(deployment_5):
     summary = json.loads(json.dumps(deployment_5.summary()))
     for key in ("units", "control", "max_height", "deployment_time", "max_speed_error", "max_constraint_error",

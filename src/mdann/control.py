@@ -138,7 +138,21 @@ def _sample_quantities(driven: ScissorMast, mechanism: ScissorMast, kkt: Abstrac
         mechanism_rows = (jacobian[:-1], curvature[:-1])  # the driving constraint is the last row
         return (u, u_power, *_max_violations(mechanism, t_, q_, v_, a, mechanism_rows))
 
-    return jax.lax.map(lambda sample: one(*sample), (t, q, v), batch_size=64)  # bounded memory: C × N Jacobians
+    return _map_in_chunks(lambda sample: one(*sample), (t, q, v), chunk=64)  # bounded memory: C × N Jacobians
+
+
+def _map_in_chunks(function, samples, *, chunk: int):
+    """``lax.map(function, samples, batch_size=chunk)`` without its separate remainder batch: the
+    samples are padded with copies of the last one to a whole number of chunks, so that one batched
+    LAPACK factorization runs at a time. (jaxlib 0.10's batched LAPACK kernels wait on the XLA:CPU
+    thread pool they run on; two at once, such as lax.map's last chunk beside its loop, can leave
+    every pool thread waiting: a hang seen in ``exact_inverse_dynamics`` on a 2-core machine.)"""
+    count = jax.tree_util.tree_leaves(samples)[0].shape[0]
+    padded = -(-count // chunk) * chunk
+    pad = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], padded - count, axis=0)]) if padded > count else x  # noqa: E731
+    chunked = jax.tree_util.tree_map(lambda x: pad(x).reshape((padded // chunk, chunk) + x.shape[1:]), samples)
+    outputs = jax.lax.map(jax.vmap(function), chunked)
+    return jax.tree_util.tree_map(lambda y: y.reshape((padded,) + y.shape[2:])[:count], outputs)
 
 
 def exact_inverse_dynamics(
@@ -357,7 +371,7 @@ def _forward_quantities(system: ScissorMast, mechanism: ScissorMast, kkt: Abstra
         a, _ = accelerations_and_multipliers(system, q_, v_, t_, kkt=kkt)
         return (system.control(t_), *_max_violations(mechanism, t_, q_, v_, a))
 
-    return jax.lax.map(lambda sample: one(*sample), (t, q, v), batch_size=64)
+    return _map_in_chunks(lambda sample: one(*sample), (t, q, v), chunk=64)
 
 
 def deploy(mast: ScissorMast, control, *, label: str = "learned", dt: float = 0.1, rtol: float = 1e-10, atol: float = 1e-12) -> Deployment:
