@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 
 import pytest
@@ -48,14 +49,22 @@ def test_workers_are_pinned_one_per_core():
     cores = sorted(os.sched_getaffinity(0))
     assert reproduce_module.worker_cores(len(cores)) == tuple(cores)
     assert reproduce_module.worker_cores(1) == ()  # a lone worker keeps every core for XLA's threads
+    assert "EQX_ON_ERROR" not in os.environ
     with reproduce_module.worker_pool(2) as pool:
         # two tasks that overlap in time, so that both workers answer
-        affinities = list(pool.map(_affinity_after, [1.0, 1.0]))
-    assert sorted(affinities) == [[cores[0]], [cores[1]]]
+        answers = list(pool.map(_affinity_after, [1.0, 1.0]))
+    assert sorted(affinity for affinity, _ in answers) == [[cores[0]], [cores[1]]]
+    # in the workers a failed Equinox check gives NaNs, not a host callback (cacheable programs)
+    assert all(math.isnan(checked) for _, checked in answers) and "EQX_ON_ERROR" not in os.environ
 
 
-def _affinity_after(seconds: float) -> list[int]:
+def _affinity_after(seconds: float) -> tuple[list[int], float]:
+    """The worker's cores, and what a jitted failing ``eqx.error_if`` returns there."""
     import time
 
+    import equinox as eqx
+    import jax
+
     time.sleep(seconds)
-    return sorted(os.sched_getaffinity(0))
+    checked = jax.jit(lambda x: eqx.error_if(x, x > 0, "positive"))(1.0)
+    return sorted(os.sched_getaffinity(0)), float(checked)

@@ -209,9 +209,29 @@ def _worker_task(function: Callable[..., Any]) -> Callable[..., Any]:
 class WorkerPool(concurrent.futures.ProcessPoolExecutor):
     """Worker processes that stop with their parent: when the block is left by an exception
     (Ctrl-C, SIGTERM), queued tasks are cancelled and every worker gets SIGTERM, so running
-    trainings write their checkpoints and stop instead of the pool waiting for all of them."""
+    trainings write their checkpoints and stop instead of the pool waiting for all of them.
+    Workers started inside the block get :data:`mdann.runtime.WORKER_ENVIRONMENT` (values the user
+    has set win); the parent's environment is restored when the block is left."""
+
+    def __enter__(self):
+        from mdann import runtime
+
+        self._saved_environment = {name: os.environ.get(name) for name in runtime.WORKER_ENVIRONMENT}
+        for name, value in runtime.WORKER_ENVIRONMENT.items():
+            os.environ.setdefault(name, value)
+        return super().__enter__()
 
     def __exit__(self, kind, value, traceback):
+        try:
+            return self._leave(kind, value, traceback)
+        finally:
+            for name, saved in getattr(self, "_saved_environment", {}).items():
+                if saved is None:
+                    os.environ.pop(name, None)
+                else:
+                    os.environ[name] = saved
+
+    def _leave(self, kind, value, traceback):
         if kind is None:
             return super().__exit__(kind, value, traceback)
         workers = list((getattr(self, "_processes", None) or {}).values())  # no public list; shutdown clears it

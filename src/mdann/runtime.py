@@ -18,6 +18,15 @@ XLA_CPU_FLAGS = {"xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE_IN
 XLA_CPU_DEFAULTS = {"xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE_INDIVIDUAL_DOT,LIBRARY_FUSION_TYPE_REDUCE"}
 
 
+# Set for `mdann reproduce`'s worker processes (before they import Equinox): Diffrax's argument
+# checks (`saveat.ts` increasing, ...) then turn a violated check into NaNs instead of a host
+# callback. A program with a host callback is never served from JAX's persistent compilation cache
+# (the callback's address is part of its key), so without this every worker recompiles every
+# training step, evaluation and floor program in every run. mdann passes only grids it built and
+# validated, runs every solve with throw=False and checks results and finiteness itself.
+WORKER_ENVIRONMENT = {"EQX_ON_ERROR": "nan"}
+
+
 def compilation_cache_dir() -> Path | None:
     """Where compiled XLA programs are kept between runs: ``$MDANN_COMPILATION_CACHE`` if set
     (``off`` disables), else ``$XDG_CACHE_HOME/mdann/jax`` or ``~/.cache/mdann/jax``."""
