@@ -367,6 +367,7 @@ def training_step(config: TrainConfig, integrator: Integrator):
     training in this process with the same optimizer settings, integrator and seed count: the
     models and batches are arguments, so a sweep over systems of the same shapes (the stiffness
     sweep in one worker) compiles each model's step once."""
+    # the loss function is part of the key, so a replaced window_losses (as tests do) gets its own step
     return _shared_step(_optimizer_settings(config), integrator, config.seeds, window_losses)
 
 
