@@ -294,7 +294,11 @@ def unstack_models(model: AbstractDynamicsModel, seeds: int) -> list[AbstractDyn
 
 def build_schedule(config: TrainConfig) -> optax.Schedule:
     """Cosine annealing from ``lr`` to 0 over ``steps``."""
-    return optax.cosine_decay_schedule(config.lr, config.steps)
+    return _schedule(config.lr, config.steps)
+
+
+def _schedule(lr: float, steps: int) -> optax.Schedule:
+    return optax.cosine_decay_schedule(lr, steps)
 
 
 def build_optimizer(config: TrainConfig) -> optax.GradientTransformation:
@@ -307,7 +311,7 @@ def _optimizer_settings(config: TrainConfig) -> tuple:
 
 
 def _optimizer(kind: str, lr: float, weight_decay: float, clip: float, steps: int) -> optax.GradientTransformation:
-    schedule = optax.cosine_decay_schedule(lr, steps)
+    schedule = _schedule(lr, steps)
     core = optax.adamw(schedule, weight_decay=weight_decay) if kind == "adamw" else optax.adam(schedule)
     return optax.chain(optax.clip_by_global_norm(clip), core) if clip > 0 else core
 
