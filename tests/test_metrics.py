@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from mdann.metrics import evaluate, score
+from mdann.metrics import evaluate, predict, score
 from mdann.models import AbstractDynamicsModel, true_dynamics
 
 G = 9.81
@@ -44,6 +44,20 @@ def test_true_dynamics_evaluate_to_solver_tolerance(tiny_datasets):
     metrics, _ = evaluate(true_dynamics(dataset.system), dataset)
     assert metrics["mse_q"]["mean"] < 1e-10 and metrics["failed_rollouts"] == 0 and metrics["fallback_rollouts"] == 0
     assert metrics["mass_ratios"]["learned"] == metrics["mass_ratios"]["true"]
+
+
+def test_predictions_do_not_depend_on_the_chunking(tiny_datasets):
+    """Each state has its own step-size controller, so solving the test states one at a time, in
+    padded chunks of two, or all at once (the default chunk exceeds their number) agrees."""
+    _, dataset = tiny_datasets["double"]
+    model, (q0, v0), ts = true_dynamics(dataset.system), (dataset.test.q[:, 0], dataset.test.v[:, 0]), dataset.test.t
+    assert q0.shape[0] == 3
+    alone = predict(model, q0, v0, ts, chunk=1)
+    for chunk in (2, 25):
+        together = predict(model, q0, v0, ts, chunk=chunk)
+        for expected, got in zip(alone, together):
+            np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(alone[0], dataset.test.q, atol=1e-4)  # and they follow the truth
 
 
 class Exploding(AbstractDynamicsModel):

@@ -37,8 +37,10 @@ def _rollouts(model, q0, v0, ts, integrator: Integrator):
 
 def predict(model: Any, q0: np.ndarray, v0: np.ndarray, ts: np.ndarray, *, chunk: int = 25):
     """Float64 rollouts of ``model`` from each initial state; returns ``(q, v, status)`` where status
-    is 0 (dopri5), 1 (RK4 fallback) or 2 (failed: non-finite)."""
+    is 0 (dopri5), 1 (RK4 fallback) or 2 (failed: non-finite). The states are solved ``chunk`` at a
+    time (fewer when there are fewer), the last chunk padded so that one compiled program serves all."""
     require_float64("evaluation")
+    chunk = max(1, min(chunk, q0.shape[0]))
     model = cast_floating(model, jnp.float64)
     grid = jnp.asarray(ts)
     qs, vs, status = [], [], []
