@@ -10,7 +10,9 @@ import pytest
 
 from mdann import paper
 from mdann.cli import main
-from mdann.reproduce import EXPERIMENTS, MODEL_ORDER, TrainingTask, prepare_setting, preset, reproduce, training_config
+from mdann.reproduce import (
+    EXPERIMENTS, MODEL_ORDER, TrainingQueue, TrainingTask, prepare_setting, preset, reproduce, training_config,
+)
 from mdann.rollout import Integrator
 from mdann.train import CHECKPOINT, read_checkpoint_header
 
@@ -76,6 +78,34 @@ def test_unfinished_training_is_resumed_from_its_checkpoint(tmp_path):
     assert steps == list(range(10, chosen.steps + 1, 10))  # continued, not restarted
     results = json.loads((tmp_path / "results.json").read_text())
     assert list(results["table1"]) == ["node"]
+
+
+def _sweep_tasks(preset_name: str) -> list[TrainingTask]:
+    chosen = preset(preset_name)
+    integrator = Integrator("dopri5", rtol=1e-4, atol=1e-6, groups=5)
+    return [
+        TrainingTask(setting, model, "", "", chosen.steps, chosen.batch, 1, integrator)
+        for setting in EXPERIMENTS["stiffness"].settings
+        for model in MODEL_ORDER
+    ]
+
+
+def test_short_trainings_of_one_kind_stay_on_one_worker():
+    queue = TrainingQueue(_sweep_tasks("smoke"), slots=2)
+    first, second = queue.take(0), queue.take(1)
+    assert (first.model, second.model) == ("mdann", "clnn")  # the longest, then the longest of another kind
+    handed = [(slot, queue.take(slot)) for _ in range(6) for slot in (0, 1)]
+    assert len(queue.remaining) == 2
+    for slot, task in handed[:6]:
+        assert task.model == (first.model if slot == 0 else second.model)  # each worker's own kind first
+
+
+def test_long_trainings_run_side_by_side():
+    queue = TrainingQueue(_sweep_tasks("paper"), slots=2)
+    first, second = queue.take(0), queue.take(1)
+    assert first.model == second.model == "mdann" and first.setting != second.setting
+    assert queue.take(1).model == queue.take(0).model == "mdann"
+    assert queue.take(0).model == "clnn"
 
 
 @pytest.mark.parametrize(

@@ -51,6 +51,11 @@ _STEP_SECONDS = {
     ("double-pendulum", "clnn"): 0.36,
     ("double-pendulum", "mdann"): 0.89,
 }
+# Seconds a worker spends tracing and lowering a training's programs (step, floor, evaluation) the
+# first time it meets their kind, even when XLA's compiled code comes from the persistent cache: at
+# the smoke preset a first training takes 6-20 s, the next of its kind in that process 1-3 s
+# (benchmarks/RESULTS.md). Used to keep short trainings of one kind on one worker.
+_FIRST_TRAINING_SECONDS = 15.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -153,6 +158,12 @@ class TrainingTask:
     @property
     def estimated_seconds(self) -> float:
         return self.steps * self.batch / 200 * _STEP_SECONDS.get((self.setting.system, self.model), 0.5)
+
+    @property
+    def program_kind(self) -> tuple[str, str, Integrator]:
+        """Trainings of one kind share their traced and compiled programs within a process (the
+        settings of one system differ only in the data, not in shapes)."""
+        return (self.setting.system, self.model, self.integrator)
 
 
 def worker_cores(workers: int) -> tuple[int, ...]:
@@ -453,14 +464,49 @@ def _record_outcome(future: concurrent.futures.Future, label: str, failures: lis
     say(f"failed: {label}: {message}")
 
 
+class TrainingQueue:
+    """The trainings not yet started, handed out one at a time to numbered worker slots: a free
+    slot takes the longest remaining training (longest processing time first), counting
+    :data:`_FIRST_TRAINING_SECONDS` against a kind that another slot has already traced and this
+    one has not. Short trainings of one kind thus stay on one worker; long ones still run side by side."""
+
+    def __init__(self, tasks: Sequence[TrainingTask], slots: int):
+        self.remaining = sorted(tasks, key=lambda task: -task.estimated_seconds)
+        self.kinds_of_slot: list[set] = [set() for _ in range(slots)]
+
+    def take(self, slot: int) -> TrainingTask | None:
+        """The next training for ``slot`` (None when all have been handed out)."""
+        if not self.remaining:
+            return None
+        own = self.kinds_of_slot[slot]
+        others = set().union(*(kinds for index, kinds in enumerate(self.kinds_of_slot) if index != slot))
+
+        def priority(task: TrainingTask) -> float:
+            duplicated = task.program_kind in others and task.program_kind not in own
+            return task.estimated_seconds - (_FIRST_TRAINING_SECONDS if duplicated else 0.0)
+
+        task = max(self.remaining, key=priority)  # the first of equals: the list is longest first
+        self.remaining.remove(task)
+        own.add(task.program_kind)
+        return task
+
+
 def _run_trainings(
-    pool: concurrent.futures.Executor, tasks: list[TrainingTask], say: Callable[[str], None], show_bar: bool
+    pool: concurrent.futures.Executor, tasks: list[TrainingTask], workers: int, say: Callable[[str], None], show_bar: bool
 ) -> list[str]:
-    """Run all tasks (longest first), showing progress; returns the failure messages."""
+    """Run all tasks, at most one per worker at a time so that the worker of a finished training
+    takes the next (:class:`TrainingQueue`), showing progress; returns the failure messages."""
     from tqdm import tqdm
 
     tasks = sorted(tasks, key=lambda task: -task.estimated_seconds)
-    futures = {pool.submit(train_and_evaluate, task): task for task in tasks}
+    queue = TrainingQueue(tasks, workers)
+    running: dict[concurrent.futures.Future, tuple[TrainingTask, int]] = {}
+
+    def start(slot: int) -> None:
+        task = queue.take(slot)
+        if task is not None:
+            running[pool.submit(train_and_evaluate, task)] = (task, slot)
+
     total_cost = sum(task.estimated_seconds for task in tasks) or 1.0
     initial = {task: _progress_of(task) for task in tasks}
     failures: list[str] = []
@@ -468,19 +514,22 @@ def _run_trainings(
     started = time.perf_counter()
     bar_format = "{desc} {percentage:3.0f}%|{bar}| {elapsed}{postfix}"
     with tqdm(total=1000, desc="reproduce", bar_format=bar_format, disable=not show_bar, file=sys.stderr) as bar:
-        pending = set(futures)
-        while pending:
-            done, pending = concurrent.futures.wait(pending, timeout=2.0)
+        for slot in range(workers):
+            start(slot)
+        while running:
+            done, _ = concurrent.futures.wait(running, timeout=2.0, return_when=concurrent.futures.FIRST_COMPLETED)
             for future in done:
-                finished.add(futures[future])
-                _record_outcome(future, futures[future].label, failures, say)
+                task, slot = running.pop(future)
+                finished.add(task)
+                _record_outcome(future, task.label, failures, say)
+                start(slot)
             progress = {task: (task.steps if task in finished else _progress_of(task)) for task in tasks}
             cost_done = sum(task.estimated_seconds * progress[task] / task.steps for task in tasks)
             cost_new = cost_done - sum(task.estimated_seconds * initial[task] / task.steps for task in tasks)
             elapsed = time.perf_counter() - started
-            running = [t for t in tasks if t not in finished and 0 < progress[t] < t.steps]
+            active = [t for t in tasks if t not in finished and 0 < progress[t] < t.steps]
             eta = elapsed / cost_new * (total_cost - cost_done) if cost_new > 0 else None
-            status = ", ".join(f"{t.label} {progress[t]}/{t.steps}" for t in running[:3]) or "starting"
+            status = ", ".join(f"{t.label} {progress[t]}/{t.steps}" for t in active[:3]) or "starting"
             bar.n = int(1000 * cost_done / total_cost)
             bar.set_postfix_str(f"{status}; ETA {_format_seconds(eta) if eta is not None else '…'}", refresh=True)
     return failures
@@ -566,7 +615,7 @@ def reproduce(
             failures: list[str] = []
             if tasks:
                 say(f"training and evaluating {len(tasks)} model(s) with {workers} worker process(es)")
-                failures += _run_trainings(pool, tasks, say, show_bar)
+                failures += _run_trainings(pool, tasks, workers, say, show_bar)
             if "table3" in names:
                 failures += _run_mast_tasks(pool, chosen, out, say)
         wall = time.perf_counter() - started
