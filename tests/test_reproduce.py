@@ -11,7 +11,7 @@ import pytest
 from mdann import paper
 from mdann.cli import main
 from mdann.reproduce import (
-    EXPERIMENTS, MODEL_ORDER, TrainingQueue, TrainingTask, prepare_setting, preset, reproduce, training_config,
+    EXPERIMENTS, MODEL_ORDER, TaskQueue, TrainingTask, prepare_setting, preset, reproduce, training_config,
 )
 from mdann.rollout import Integrator
 from mdann.train import CHECKPOINT, read_checkpoint_header
@@ -91,7 +91,7 @@ def _sweep_tasks(preset_name: str) -> list[TrainingTask]:
 
 
 def test_short_trainings_of_one_kind_stay_on_one_worker():
-    queue = TrainingQueue(_sweep_tasks("smoke"), slots=2)
+    queue = TaskQueue(_sweep_tasks("smoke"), slots=2)
     first, second = queue.take(0), queue.take(1)
     assert (first.model, second.model) == ("mdann", "clnn")  # the longest, then the longest of another kind
     handed = [(slot, queue.take(slot)) for _ in range(6) for slot in (0, 1)]
@@ -101,7 +101,7 @@ def test_short_trainings_of_one_kind_stay_on_one_worker():
 
 
 def test_long_trainings_run_side_by_side():
-    queue = TrainingQueue(_sweep_tasks("paper"), slots=2)
+    queue = TaskQueue(_sweep_tasks("paper"), slots=2)
     first, second = queue.take(0), queue.take(1)
     assert first.model == second.model == "mdann" and first.setting != second.setting
     assert queue.take(1).model == queue.take(0).model == "mdann"

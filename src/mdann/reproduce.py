@@ -56,6 +56,7 @@ _STEP_SECONDS = {
 # the smoke preset a first training takes 6-20 s, the next of its kind in that process 1-3 s
 # (benchmarks/RESULTS.md). Used to keep short trainings of one kind on one worker.
 _FIRST_TRAINING_SECONDS = 15.0
+_FIRST_SECONDS = 1e9  # the estimate of a task that goes before all others (a dataset)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,6 +166,9 @@ class TrainingTask:
         settings of one system differ only in the data, not in shapes)."""
         return (self.setting.system, self.model, self.integrator)
 
+    def submit(self, pool: concurrent.futures.Executor) -> concurrent.futures.Future:
+        return pool.submit(train_and_evaluate, self)
+
 
 def worker_cores(workers: int) -> tuple[int, ...]:
     """The cores to pin worker processes to, one each in turn: all this process may use when there
@@ -267,6 +271,32 @@ def _dataset_config(preset: Preset):
     from mdann.data import DatasetConfig
 
     return DatasetConfig(n_train=preset.n_train, n_test=preset.n_test, t_test=preset.t_test)
+
+
+@dataclasses.dataclass(frozen=True)
+class PrepareTask:
+    """Generate (or reuse) one setting's dataset and choose its training integrator; its trainings
+    start when it is done, so it goes first."""
+
+    setting: Setting
+    preset: Preset
+    directory: str
+    batch: int
+
+    @property
+    def label(self) -> str:
+        return f"{self.setting.key} · dataset"
+
+    @property
+    def estimated_seconds(self) -> float:
+        return _FIRST_SECONDS
+
+    @property
+    def program_kind(self) -> tuple[str, str]:
+        return ("dataset", self.setting.system)
+
+    def submit(self, pool: concurrent.futures.Executor) -> concurrent.futures.Future:
+        return pool.submit(prepare_setting, self.setting, self.preset, self.directory, self.batch)
 
 
 @_worker_task
@@ -378,6 +408,21 @@ class MastTask:
     def config(self) -> dict[str, Any]:
         return {"units": self.units, "control": self.control, "control_steps": list(self.control_steps) if self.control == "learned" else None}
 
+    @property
+    def estimated_seconds(self) -> float:
+        """From benchmarks/RESULTS.md: ≈ 0.1 s per Adam and 0.12 s per L-BFGS step of the n = 5 learned
+        control; an exact deployment takes seconds."""
+        if self.control == "learned":
+            return 0.1 * self.control_steps[0] + 0.12 * self.control_steps[1]
+        return 0.1 * self.units
+
+    @property
+    def program_kind(self) -> tuple[str, str]:
+        return ("mast", self.control)
+
+    def submit(self, pool: concurrent.futures.Executor) -> concurrent.futures.Future:
+        return pool.submit(run_mast_task, self)
+
 
 @_worker_task
 def run_mast_task(task: MastTask) -> dict[str, Any]:
@@ -464,24 +509,32 @@ def _record_outcome(future: concurrent.futures.Future, label: str, failures: lis
     say(f"failed: {label}: {message}")
 
 
-class TrainingQueue:
-    """The trainings not yet started, handed out one at a time to numbered worker slots: a free
-    slot takes the longest remaining training (longest processing time first), counting
-    :data:`_FIRST_TRAINING_SECONDS` against a kind that another slot has already traced and this
-    one has not. Short trainings of one kind thus stay on one worker; long ones still run side by side."""
+Task = PrepareTask | TrainingTask | MastTask
 
-    def __init__(self, tasks: Sequence[TrainingTask], slots: int):
-        self.remaining = sorted(tasks, key=lambda task: -task.estimated_seconds)
+
+class TaskQueue:
+    """The tasks not yet started, handed out one at a time to numbered worker slots: a free slot
+    takes the longest remaining task (longest processing time first; datasets before all others),
+    counting :data:`_FIRST_TRAINING_SECONDS` against a kind that another slot has already traced
+    and this one has not. Short tasks of one kind thus stay on one worker; long ones still run side
+    by side."""
+
+    def __init__(self, tasks: Sequence[Task], slots: int):
+        self.remaining: list[Task] = []
         self.kinds_of_slot: list[set] = [set() for _ in range(slots)]
+        self.add(tasks)
 
-    def take(self, slot: int) -> TrainingTask | None:
-        """The next training for ``slot`` (None when all have been handed out)."""
+    def add(self, tasks: Sequence[Task]) -> None:
+        self.remaining = sorted([*self.remaining, *tasks], key=lambda task: -task.estimated_seconds)
+
+    def take(self, slot: int) -> Task | None:
+        """The next task for ``slot`` (None when all have been handed out)."""
         if not self.remaining:
             return None
         own = self.kinds_of_slot[slot]
         others = set().union(*(kinds for index, kinds in enumerate(self.kinds_of_slot) if index != slot))
 
-        def priority(task: TrainingTask) -> float:
+        def priority(task: Task) -> float:
             duplicated = task.program_kind in others and task.program_kind not in own
             return task.estimated_seconds - (_FIRST_TRAINING_SECONDS if duplicated else 0.0)
 
@@ -491,62 +544,76 @@ class TrainingQueue:
         return task
 
 
-def _run_trainings(
-    pool: concurrent.futures.Executor, tasks: list[TrainingTask], workers: int, say: Callable[[str], None], show_bar: bool
-) -> list[str]:
-    """Run all tasks, at most one per worker at a time so that the worker of a finished training
-    takes the next (:class:`TrainingQueue`), showing progress; returns the failure messages."""
+def _run_tasks(
+    pool: concurrent.futures.Executor,
+    tasks: Sequence[PrepareTask | MastTask],
+    trainings_of: Callable[[Setting, dict[str, Any]], list[TrainingTask]],
+    workers: int,
+    say: Callable[[str], None],
+    show_bar: bool,
+) -> tuple[dict[Setting, dict[str, Any]], list[str]]:
+    """Run the datasets and mast deployments in ``tasks`` and each setting's trainings as soon as its
+    dataset is ready (``trainings_of``), at most one task per worker at a time so that a freed worker
+    takes the next (:class:`TaskQueue`), showing the trainings' progress. Returns the prepared
+    settings' records and the failure messages; a dataset that cannot be made stops everything."""
     from tqdm import tqdm
 
-    tasks = sorted(tasks, key=lambda task: -task.estimated_seconds)
-    queue = TrainingQueue(tasks, workers)
-    running: dict[concurrent.futures.Future, tuple[TrainingTask, int]] = {}
-
-    def start(slot: int) -> None:
-        task = queue.take(slot)
-        if task is not None:
-            running[pool.submit(train_and_evaluate, task)] = (task, slot)
-
-    total_cost = sum(task.estimated_seconds for task in tasks) or 1.0
-    initial = {task: _progress_of(task) for task in tasks}
-    failures: list[str] = []
+    queue = TaskQueue(tasks, workers)
+    running: dict[concurrent.futures.Future, tuple[Task, int]] = {}
+    prepared: dict[Setting, dict[str, Any]] = {}
+    trainings: list[TrainingTask] = []
+    initial: dict[TrainingTask, int] = {}
     finished: set[TrainingTask] = set()
+    failures: list[str] = []
+
+    def fill_free_slots() -> None:
+        busy = {slot for _, slot in running.values()}
+        for slot in range(workers):
+            if slot not in busy and (task := queue.take(slot)) is not None:
+                running[task.submit(pool)] = (task, slot)
+
     started = time.perf_counter()
     bar_format = "{desc} {percentage:3.0f}%|{bar}| {elapsed}{postfix}"
     with tqdm(total=1000, desc="reproduce", bar_format=bar_format, disable=not show_bar, file=sys.stderr) as bar:
-        for slot in range(workers):
-            start(slot)
+        fill_free_slots()
         while running:
             done, _ = concurrent.futures.wait(running, timeout=2.0, return_when=concurrent.futures.FIRST_COMPLETED)
             for future in done:
-                task, slot = running.pop(future)
-                finished.add(task)
+                task, _ = running.pop(future)
+                if isinstance(task, PrepareTask):
+                    record = prepared[task.setting] = future.result()
+                    say(
+                        f"  {task.setting.key}: {'reused' if record['dataset_reused'] else 'generated'}, training integrator "
+                        f"{record['floor']['integrator']} (floor: mean {record['floor']['mean']:.1e}, max {record['floor']['max']:.1e})"
+                    )
+                    new = trainings_of(task.setting, record)
+                    trainings += new
+                    initial.update({training: _progress_of(training) for training in new})
+                    queue.add(new)
+                    continue
+                if isinstance(task, TrainingTask):
+                    finished.add(task)
                 _record_outcome(future, task.label, failures, say)
-                start(slot)
-            progress = {task: (task.steps if task in finished else _progress_of(task)) for task in tasks}
-            cost_done = sum(task.estimated_seconds * progress[task] / task.steps for task in tasks)
-            cost_new = cost_done - sum(task.estimated_seconds * initial[task] / task.steps for task in tasks)
+            fill_free_slots()
+            progress = {t: (t.steps if t in finished else _progress_of(t)) for t in trainings}
+            total_cost = sum(t.estimated_seconds for t in trainings) or 1.0
+            cost_done = sum(t.estimated_seconds * progress[t] / t.steps for t in trainings)
+            cost_new = cost_done - sum(t.estimated_seconds * initial[t] / t.steps for t in trainings)
             elapsed = time.perf_counter() - started
-            active = [t for t in tasks if t not in finished and 0 < progress[t] < t.steps]
+            active = [t for t in trainings if t not in finished and 0 < progress[t] < t.steps]
             eta = elapsed / cost_new * (total_cost - cost_done) if cost_new > 0 else None
             status = ", ".join(f"{t.label} {progress[t]}/{t.steps}" for t in active[:3]) or "starting"
             bar.n = int(1000 * cost_done / total_cost)
             bar.set_postfix_str(f"{status}; ETA {_format_seconds(eta) if eta is not None else '…'}", refresh=True)
-    return failures
+    return prepared, failures
 
 
-def _run_mast_tasks(pool: concurrent.futures.Executor, chosen: Preset, out: Path, say: Callable[[str], None]) -> list[str]:
-    tasks = [
+def _mast_tasks(chosen: Preset, out: Path) -> list[MastTask]:
+    return [
         MastTask(n, control, chosen.control_steps, str(out / "mast" / f"n={n}" / f"{control}.json"), str(out / "figures"))
         for control, units in (("exact", chosen.mast_units), ("learned", chosen.learned_mast_units))
         for n in units
     ]
-    say(f"deploying the scissor mast: {', '.join(task.label for task in tasks)}")
-    failures = []
-    futures = {pool.submit(run_mast_task, task): task for task in sorted(tasks, key=lambda t: (t.control != "learned", -t.units))}
-    for future in concurrent.futures.as_completed(futures):
-        _record_outcome(future, futures[future].label, failures, say)
-    return failures
 
 
 def reproduce(
@@ -585,39 +652,32 @@ def reproduce(
     started = time.perf_counter()
     with _io.DirectoryLock(out):
         state = _read_state(out, chosen, seeds)
+        trained_models = [model for model in MODEL_ORDER if model in models]
         with worker_pool(workers) as pool:
+
+            def trainings_of(setting: Setting, record: dict[str, Any]) -> list[TrainingTask]:
+                return [
+                    TrainingTask(
+                        setting=setting,
+                        model=model,
+                        data=str(out / "data" / setting.key),
+                        run=str(out / "runs" / setting.key / model),
+                        steps=chosen.steps,
+                        batch=chosen.batch,
+                        seeds=seeds,
+                        integrator=Integrator(**record["integrator"]),
+                    )
+                    for model in trained_models
+                ]
+
             say(f"preparing {len(settings)} dataset(s) in {out / 'data'}")
-            prepared = {}
-            jobs = {pool.submit(prepare_setting, s, chosen, str(out / "data" / s.key), chosen.batch): s for s in settings}
-            for future in concurrent.futures.as_completed(jobs):
-                setting = jobs[future]
-                prepared[setting] = future.result()
-                record = prepared[setting]
-                say(
-                    f"  {setting.key}: {'reused' if record['dataset_reused'] else 'generated'}, training integrator "
-                    f"{record['floor']['integrator']} (floor: mean {record['floor']['mean']:.1e}, max {record['floor']['max']:.1e})"
-                )
-            tasks = [
-                TrainingTask(
-                    setting=s,
-                    model=model,
-                    data=str(out / "data" / s.key),
-                    run=str(out / "runs" / s.key / model),
-                    steps=chosen.steps,
-                    batch=chosen.batch,
-                    seeds=seeds,
-                    integrator=Integrator(**prepared[s]["integrator"]),
-                )
-                for s in settings
-                for model in MODEL_ORDER
-                if model in models
-            ]
-            failures: list[str] = []
-            if tasks:
-                say(f"training and evaluating {len(tasks)} model(s) with {workers} worker process(es)")
-                failures += _run_trainings(pool, tasks, workers, say, show_bar)
-            if "table3" in names:
-                failures += _run_mast_tasks(pool, chosen, out, say)
+            prepares = [PrepareTask(s, chosen, str(out / "data" / s.key), chosen.batch) for s in settings]
+            if settings and trained_models:
+                say(f"training and evaluating {len(settings) * len(trained_models)} model(s) with {workers} worker process(es), each once its dataset is ready")
+            masts = _mast_tasks(chosen, out) if "table3" in names else []
+            if masts:
+                say(f"deploying the scissor mast: {', '.join(task.label for task in masts)}")
+            prepared, failures = _run_tasks(pool, [*prepares, *masts], trainings_of, workers, say, show_bar)
         wall = time.perf_counter() - started
         state["sittings"].append({"experiments": names, "wall_seconds": round(wall, 1), "workers": workers, "failures": failures,
                                   "finished": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())})
