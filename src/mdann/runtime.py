@@ -62,7 +62,9 @@ def configure(*, float64: bool = True, persistent_cache: bool = True) -> None:
     except OSError:
         return  # an unwritable cache location only costs compile time
     jax.config.update("jax_compilation_cache_dir", str(directory))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+    # Every program, however quick to compile: a warm `reproduce all --preset smoke` spends 61 s
+    # instead of 72-75 s with a 0.2 s threshold, for a 7.7 MB cache (benchmarks/RESULTS.md).
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 def _interrupt(signum, frame) -> None:
