@@ -40,7 +40,8 @@ def trajectory_figure(
     t: np.ndarray, truth_q: np.ndarray, predictions: Mapping[str, np.ndarray], path: Path, *, title: str, path_horizon: float = 5.0
 ) -> None:
     """Top row: the bobs' paths in the vertical plane over the first ``path_horizon`` seconds, truth
-    and each method (truth repeated in grey under each method). Bottom row: the last bob's height over
+    and each method (truth repeated in grey under each method), to scale unless one extent is more
+    than three times the other. Bottom row: the last bob's height over
     the whole horizon, truth against the method. ``truth_q``/predictions: ``(samples, bodies, dim)``."""
     plt = _pyplot()
     methods = list(predictions)
@@ -49,7 +50,10 @@ def trajectory_figure(
     vertical = truth_q.shape[-1] - 1
     short = t <= path_horizon + 1e-9
     lows, highs = truth_q[short].min(axis=(0, 1)), truth_q[short].max(axis=(0, 1))
-    margin = 0.15 * (highs - lows).max()
+    extent = highs - lows
+    to_scale = max(extent[0], extent[vertical]) <= 3 * min(extent[0], extent[vertical])
+    margin = np.full_like(extent, 0.15 * extent.max()) if to_scale else 0.15 * extent  # per axis when not to scale
+    margin = np.maximum(margin, 1e-3 * extent.max() + 1e-12)
     markers = ("o", "s", "^", "D", "v")
 
     def paths(axis, q, color, alpha, label_bodies):
@@ -64,24 +68,25 @@ def trajectory_figure(
             paths(axis, truth_q, "0.75", 1.0, False)
         q = truth_q if name == "truth" else np.asarray(predictions[name])
         paths(axis, np.clip(q, lows - 10 * margin, highs + 10 * margin), COLORS.get(name, "tab:purple"), 0.9, column == 0)
-        axis.set_xlim(lows[0] - margin, highs[0] + margin)
-        axis.set_ylim(lows[vertical] - margin, highs[vertical] + margin)
+        axis.set_xlim(lows[0] - margin[0], highs[0] + margin[0])
+        axis.set_ylim(lows[vertical] - margin[vertical], highs[vertical] + margin[vertical])
         axis.set_title(f"{LABELS.get(name, name)} (first {path_horizon:g} s)", fontsize=9)
         axis.set_xlabel("x (m)")
         axis.set_ylabel(f"{'z' if vertical == 2 else 'y'} (m)")
-        axis.set_aspect("equal", adjustable="box")
+        if to_scale:  # true proportions unless they would flatten the paths to a line
+            axis.set_aspect("equal", adjustable="box")
         if column == 0:
             axis.legend(fontsize=7, loc="best")
         lower = axes[1, column]
         lower.plot(t, truth_q[:, -1, vertical], color="black", lw=0.8, label="ground truth")
         if name != "truth":
-            lower.plot(t, np.clip(q[:, -1, vertical], lows[vertical] - 10 * margin, highs[vertical] + 10 * margin),
+            lower.plot(t, np.clip(q[:, -1, vertical], lows[vertical] - 10 * margin[vertical], highs[vertical] + 10 * margin[vertical]),
                        color=COLORS.get(name, "tab:purple"), lw=0.8, alpha=0.9, label=LABELS.get(name, name))
-        lower.set_ylim(lows[vertical] - margin, highs[vertical] + margin)
+        lower.set_ylim(lows[vertical] - margin[vertical], highs[vertical] + margin[vertical])
         lower.set_xlabel("t (s)")
         lower.set_ylabel(f"bob {truth_q.shape[1]} height (m)")
         lower.legend(fontsize=7, loc="lower left")
-    figure.suptitle(title, fontsize=11)
+    figure.suptitle(title if to_scale else f"{title} (paths not to scale)", fontsize=11)
     figure.tight_layout()
     _save(figure, path)
     plt.close(figure)
