@@ -51,12 +51,12 @@ _STEP_SECONDS = {
     ("double-pendulum", "clnn"): 0.36,
     ("double-pendulum", "mdann"): 0.89,
 }
-# Seconds a worker spends tracing and lowering a training's programs (step, floor, evaluation) the
-# first time it meets their kind, even when XLA's compiled code comes from the persistent cache: at
-# the smoke preset a first training takes 6-20 s, the next of its kind in that process 1-3 s
-# (benchmarks/RESULTS.md). Used to keep short trainings of one kind on one worker.
-_FIRST_TRAINING_SECONDS = 15.0
-_FIRST_SECONDS = 1e9  # the estimate of a task that goes before all others (a dataset)
+# Seconds a worker spends tracing and lowering a task's programs (training step, floor, evaluation)
+# the first time it meets their kind, even when XLA's compiled code comes from the persistent cache:
+# at the smoke preset a first training takes 6-20 s, the next of its kind in that process 1-3 s
+# (benchmarks/RESULTS.md). Used to keep short tasks of one kind on one worker.
+_TRACE_SECONDS = 15.0
+_DATASET_SECONDS = 1e9  # a dataset's estimate: it goes before every training, which waits for it
 
 
 @dataclasses.dataclass(frozen=True)
@@ -289,7 +289,7 @@ class PrepareTask:
 
     @property
     def estimated_seconds(self) -> float:
-        return _FIRST_SECONDS
+        return _DATASET_SECONDS
 
     @property
     def program_kind(self) -> tuple[str, str]:
@@ -515,7 +515,7 @@ Task = PrepareTask | TrainingTask | MastTask
 class TaskQueue:
     """The tasks not yet started, handed out one at a time to numbered worker slots: a free slot
     takes the longest remaining task (longest processing time first; datasets before all others),
-    counting :data:`_FIRST_TRAINING_SECONDS` against a kind that another slot has already traced
+    counting :data:`_TRACE_SECONDS` against a kind that another slot has already traced
     and this one has not. Short tasks of one kind thus stay on one worker; long ones still run side
     by side."""
 
@@ -536,7 +536,7 @@ class TaskQueue:
 
         def priority(task: Task) -> float:
             duplicated = task.program_kind in others and task.program_kind not in own
-            return task.estimated_seconds - (_FIRST_TRAINING_SECONDS if duplicated else 0.0)
+            return task.estimated_seconds - (_TRACE_SECONDS if duplicated else 0.0)
 
         task = max(self.remaining, key=priority)  # the first of equals: the list is longest first
         self.remaining.remove(task)
