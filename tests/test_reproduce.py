@@ -11,7 +11,7 @@ import pytest
 from mdann import paper
 from mdann.cli import main
 from mdann.reproduce import (
-    EXPERIMENTS, MODEL_ORDER, TaskQueue, TrainingTask, prepare_setting, preset, reproduce, training_config,
+    EXPERIMENTS, MODEL_ORDER, PrepareTask, TaskQueue, TrainingTask, prepare_setting, preset, reproduce, training_config,
 )
 from mdann.rollout import Integrator
 from mdann.train import CHECKPOINT, read_checkpoint_header
@@ -98,6 +98,17 @@ def test_short_trainings_of_one_kind_stay_on_one_worker():
     assert len(queue.remaining) == 2
     for slot, task in handed[:6]:
         assert task.model == (first.model if slot == 0 else second.model)  # each worker's own kind first
+
+
+def test_datasets_go_first_but_not_to_a_second_worker_of_their_kind():
+    chosen = preset("smoke")
+    settings = [setting for name in ("table1", "stiffness") for setting in EXPERIMENTS[name].settings]
+    queue = TaskQueue([PrepareTask(setting, chosen, "", chosen.batch) for setting in settings], slots=2)
+    coupled, first_double = queue.take(0), queue.take(1)
+    assert (coupled.setting.system, first_double.setting.system) == ("coupled-pendulum", "double-pendulum")
+    queue.add([TrainingTask(coupled.setting, "mdann", "", "", chosen.steps, chosen.batch, 1, Integrator("rk4", 1))])
+    assert isinstance(queue.take(0), TrainingTask)  # the double pendulum's datasets stay with slot 1
+    assert all(isinstance(queue.take(1), PrepareTask) for _ in range(3))
 
 
 def test_long_trainings_run_side_by_side():

@@ -516,8 +516,8 @@ class TaskQueue:
     """The tasks not yet started, handed out one at a time to numbered worker slots: a free slot
     takes the longest remaining task (longest processing time first; datasets before all others),
     counting :data:`_TRACE_SECONDS` against a kind that another slot has already traced
-    and this one has not. Short tasks of one kind thus stay on one worker; long ones still run side
-    by side."""
+    and this one has not (and leaving such a dataset to that slot while it has anything else).
+    Short tasks of one kind thus stay on one worker; long ones still run side by side."""
 
     def __init__(self, tasks: Sequence[Task], slots: int):
         self.remaining: list[Task] = []
@@ -535,8 +535,10 @@ class TaskQueue:
         others = set().union(*(kinds for index, kinds in enumerate(self.kinds_of_slot) if index != slot))
 
         def priority(task: Task) -> float:
-            duplicated = task.program_kind in others and task.program_kind not in own
-            return task.estimated_seconds - (_TRACE_SECONDS if duplicated else 0.0)
+            if task.program_kind not in others or task.program_kind in own:
+                return task.estimated_seconds
+            # a dataset another worker is making the same kind of: anything else first
+            return 0.0 if isinstance(task, PrepareTask) else task.estimated_seconds - _TRACE_SECONDS
 
         task = max(self.remaining, key=priority)  # the first of equals: the list is longest first
         self.remaining.remove(task)
