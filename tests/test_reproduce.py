@@ -14,6 +14,7 @@ from mdann.reproduce import (
     EXPERIMENTS, MODEL_ORDER, PrepareTask, TaskQueue, TrainingTask, prepare_setting, preset, reproduce, training_config,
 )
 from mdann.rollout import Integrator
+from mdann.report import training_wall_time
 from mdann.train import CHECKPOINT, read_checkpoint_header
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -76,8 +77,18 @@ def test_unfinished_training_is_resumed_from_its_checkpoint(tmp_path):
     assert read_checkpoint_header(run / CHECKPOINT)["step"] == chosen.steps
     steps = [json.loads(line)["step"] for line in (run / "history.jsonl").read_text().splitlines()]
     assert steps == list(range(10, chosen.steps + 1, 10))  # continued, not restarted
+    assert training_wall_time(run / "history.jsonl")[1] == 2  # two sittings
     results = json.loads((tmp_path / "results.json").read_text())
     assert list(results["table1"]) == ["node"]
+
+
+def test_training_wall_time_adds_the_sittings(tmp_path):
+    """Each sitting's ``seconds`` restart from zero; a damaged line is skipped."""
+    history = tmp_path / "history.jsonl"
+    records = [{"step": 10, "seconds": 10.0}, {"step": 20, "seconds": 20.0}, {"step": 30, "seconds": 5.0}]
+    history.write_text("\n".join(json.dumps(r) for r in records) + '\n{"step": 40, "seco\n' + json.dumps({"step": 40, "seconds": 15.0}) + "\n")
+    assert training_wall_time(history) == (35.0, 2)
+    assert training_wall_time(tmp_path / "missing.jsonl") is None
 
 
 def _sweep_tasks(preset_name: str) -> list[TrainingTask]:

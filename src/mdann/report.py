@@ -47,7 +47,32 @@ def _entry(out: Path, setting: Setting, model: str) -> dict[str, Any] | None:
     for key in ("final_loss", "seconds", "seconds_per_step", "integrator", "parameters"):
         if key in summary:
             entry[f"train_{key}" if key in ("seconds", "seconds_per_step") else key] = summary[key]
+    wall = training_wall_time(run / "history.jsonl")
+    if wall is not None and summary.get("completed_steps"):
+        entry["train_seconds"], entry["train_sittings"] = wall
+        entry["train_seconds_per_step"] = wall[0] / summary["completed_steps"]
     return entry
+
+
+def training_wall_time(history: Path) -> tuple[float, int] | None:
+    """Wall seconds of a training over all its sittings, and their number, from ``history.jsonl``:
+    each record's ``seconds`` counts from the start of its sitting, so a decrease marks a resumed
+    run. (``run.json`` describes only the last sitting.) None when there is no readable history."""
+    try:
+        lines = history.read_text().splitlines()
+    except OSError:
+        return None
+    total, sittings, last = 0.0, 0, None
+    for line in lines:
+        try:
+            seconds = float(json.loads(line)["seconds"])
+        except (ValueError, KeyError, TypeError):
+            continue
+        if last is None or seconds < last:
+            total += last or 0.0
+            sittings += 1
+        last = seconds
+    return (total + last, sittings) if last is not None else None
 
 
 def _paper_entry(experiment: str, model: str) -> dict[str, Any] | None:
@@ -214,7 +239,7 @@ def _experiment_section(name: str, table: dict[str, Any], files: list[str], seed
     else:
         lines += [
             "| method | MSE_q (m²) ours | paper | ours / paper | MSE_E (J²) ours | paper | ours / paper "
-            "| MSE_q first 5 s | MSE_E first 5 s | max abs Φ | RK4 fallbacks / failed | train s/step |",
+            "| MSE_q first 5 s | MSE_E first 5 s | max abs Φ | RK4 fallbacks / failed | training wall s/step |",
             "|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for model in MODEL_ORDER:
@@ -277,6 +302,9 @@ def markdown(results: dict[str, Any], names: list[str], context: dict[str, Any],
         "- Evaluation: every test trajectory rolled out from its true initial state with dopri5 (rtol 1e-6, atol 1e-9) "
         "in float64; MSE_q = mean over time (t > 0), bodies and axes of the squared position error; MSE_E = mean over time "
         "of the squared error of the *true* energy; ± is the std over test trajectories (SPEC A18).",
+        "- Training wall s/step: a training's wall time over all its sittings (from its history) divided by its steps, on "
+        "whatever else the machine was doing (two trainings at once, one per core); a record of this run, not a benchmark "
+        "(benchmarks/ has those).",
         "",
     ]
     for name in names:
