@@ -1,4 +1,5 @@
-"""Append a benchmark's table to benchmarks/RESULTS.md with the machine, versions and command."""
+"""Shared by the benchmarks: timing, and appending a table to benchmarks/RESULTS.md with the machine,
+versions and command."""
 
 from __future__ import annotations
 
@@ -6,11 +7,23 @@ import datetime
 import os
 import platform
 import shlex
-from collections.abc import Sequence
+import statistics
+import time
+from collections.abc import Callable, Sequence
 from importlib import metadata
 from pathlib import Path
 
 RESULTS = Path(__file__).with_name("RESULTS.md")
+
+
+def median_seconds(call: Callable[[], object], repeats: int) -> float:
+    """The median wall time of ``repeats`` calls of ``call``."""
+    samples = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        call()
+        samples.append(time.perf_counter() - started)
+    return float(statistics.median(samples))
 
 
 def _version(package: str) -> str:

@@ -26,16 +26,7 @@ import time
 
 import numpy as np
 
-from _record import append_result
-
-
-def median_seconds(call, repeats: int) -> float:
-    samples = []
-    for _ in range(repeats):
-        started = time.perf_counter()
-        call()
-        samples.append(time.perf_counter() - started)
-    return float(np.median(samples))
+from _record import append_result, median_seconds
 
 
 def right_hand_side_flops(params, static, q, v) -> float:

@@ -16,20 +16,10 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
-import time
 
 import numpy as np
 
-from _record import append_result
-
-
-def median_seconds(function, repeats: int) -> float:
-    samples = []
-    for _ in range(repeats):
-        started = time.perf_counter()
-        function()
-        samples.append(time.perf_counter() - started)
-    return float(np.median(samples))
+from _record import append_result, median_seconds
 
 
 def main() -> None:
