@@ -56,6 +56,22 @@ def test_smoke_second_run_skips_finished_work(smoke_table2):
     assert {model: (runs / model / CHECKPOINT).stat().st_mtime_ns for model in MODEL_ORDER} == before
     assert {model: (runs / model / "metrics.json").read_text() for model in MODEL_ORDER} == metrics_before
     assert len(json.loads((out / "reproduce.json").read_text())["sittings"]) == 2
+    assert "over 2 sitting(s) (" in (out / "report.md").read_text()
+
+
+def test_an_interrupted_sitting_is_recorded(tmp_path):
+    """Ctrl-C or SIGTERM ends a sitting early; its wall time still counts towards the reproduction's."""
+
+    def interrupt_once_training_starts(line: str) -> None:
+        if line.startswith("training and evaluating"):
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        reproduce(["table2"], "smoke", tmp_path, models=["node"], workers=1, say=interrupt_once_training_starts)
+    (sitting,) = json.loads((tmp_path / "reproduce.json").read_text())["sittings"]
+    assert sitting["interrupted"] is True and sitting["experiments"] == ["table2"]
+    assert sitting["wall_seconds"] >= 0 and sitting["began"] <= sitting["finished"]
+    assert not (tmp_path / ".lock").exists()  # the directory is free for the sitting that resumes it
 
 
 def test_unfinished_training_is_resumed_from_its_checkpoint(tmp_path):

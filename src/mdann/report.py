@@ -273,6 +273,16 @@ def _experiment_section(name: str, table: dict[str, Any], files: list[str], seed
     return lines + [""]
 
 
+def _wall_time(seconds: float) -> str:
+    hours, rest = divmod(round(seconds), 3600)
+    return f"{seconds:.0f} s ({hours} h {rest // 60} min)" if hours else f"{seconds:.0f} s"
+
+
+def _interrupted(sittings: list[dict[str, Any]]) -> str:
+    count = sum(bool(sitting.get("interrupted")) for sitting in sittings)
+    return f", {count} of them interrupted and resumed" if count else ""
+
+
 def markdown(results: dict[str, Any], names: list[str], context: dict[str, Any], written: dict[str, list[str]], notes: str | None) -> str:
     preset = context["preset"]
     sittings = context["sittings"]
@@ -281,7 +291,7 @@ def markdown(results: dict[str, Any], names: list[str], context: dict[str, Any],
         "",
         f"Preset **{preset['name']}**: {preset['description']}.  ",
         f"Command: `{context.get('command') or 'mdann reproduce'}`  ",
-        f"Wall time: {context['wall_seconds']:.0f} s over {len(sittings)} sitting(s) "
+        f"Wall time: {_wall_time(context['wall_seconds'])} over {len(sittings)} sitting(s){_interrupted(sittings)} "
         f"(a sitting that found everything on disk only rebuilds the report).  ",
         f"Machine: {context['machine']['platform']}, {context['machine']['cpus']} CPU cores.  ",
         "Versions: " + ", ".join(f"{k} {v}" for k, v in results["versions"].items()) + ".",

@@ -618,6 +618,57 @@ def _mast_tasks(chosen: Preset, out: Path) -> list[MastTask]:
     ]
 
 
+def _run_sitting(
+    names: list[str],
+    chosen: Preset,
+    settings: list[Setting],
+    trained_models: list[str],
+    seeds: int,
+    out: Path,
+    workers: int,
+    say: Callable[[str], None],
+    show_bar: bool,
+) -> tuple[dict[Setting, dict[str, Any]], list[str]]:
+    """One sitting: prepare the datasets, then train, evaluate and deploy on a pool of ``workers``."""
+    with worker_pool(workers) as pool:
+
+        def trainings_of(setting: Setting, record: dict[str, Any]) -> list[TrainingTask]:
+            return [
+                TrainingTask(
+                    setting=setting,
+                    model=model,
+                    data=str(out / "data" / setting.key),
+                    run=str(out / "runs" / setting.key / model),
+                    steps=chosen.steps,
+                    batch=chosen.batch,
+                    seeds=seeds,
+                    integrator=Integrator(**record["integrator"]),
+                )
+                for model in trained_models
+            ]
+
+        say(f"preparing {len(settings)} dataset(s) in {out / 'data'}")
+        prepares = [PrepareTask(s, chosen, str(out / "data" / s.key), chosen.batch) for s in settings]
+        if settings and trained_models:
+            say(f"training and evaluating {len(settings) * len(trained_models)} model(s) with {workers} worker process(es), each once its dataset is ready")
+        masts = _mast_tasks(chosen, out) if "table3" in names else []
+        if masts:
+            say(f"deploying the scissor mast: {', '.join(task.label for task in masts)}")
+        return _run_tasks(pool, [*prepares, *masts], trainings_of, workers, say, show_bar)
+
+
+def _record_sitting(
+    out: Path, state: dict[str, Any], names: list[str], workers: int, began: str, wall: float, *, failures: list[str], interrupted: bool
+) -> None:
+    """Append this sitting to ``reproduce.json`` (also when interrupted, so that the wall time of a
+    reproduction done in several sittings adds up)."""
+    state["sittings"].append({
+        "experiments": names, "wall_seconds": round(wall, 1), "workers": workers, "failures": failures,
+        "began": began, "finished": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "interrupted": interrupted,
+    })
+    _io.atomic_write_json(out / STATE_FILE, state)
+
+
 def reproduce(
     experiments: Sequence[str],
     preset_name: str,
@@ -655,35 +706,13 @@ def reproduce(
     with _io.DirectoryLock(out):
         state = _read_state(out, chosen, seeds)
         trained_models = [model for model in MODEL_ORDER if model in models]
-        with worker_pool(workers) as pool:
-
-            def trainings_of(setting: Setting, record: dict[str, Any]) -> list[TrainingTask]:
-                return [
-                    TrainingTask(
-                        setting=setting,
-                        model=model,
-                        data=str(out / "data" / setting.key),
-                        run=str(out / "runs" / setting.key / model),
-                        steps=chosen.steps,
-                        batch=chosen.batch,
-                        seeds=seeds,
-                        integrator=Integrator(**record["integrator"]),
-                    )
-                    for model in trained_models
-                ]
-
-            say(f"preparing {len(settings)} dataset(s) in {out / 'data'}")
-            prepares = [PrepareTask(s, chosen, str(out / "data" / s.key), chosen.batch) for s in settings]
-            if settings and trained_models:
-                say(f"training and evaluating {len(settings) * len(trained_models)} model(s) with {workers} worker process(es), each once its dataset is ready")
-            masts = _mast_tasks(chosen, out) if "table3" in names else []
-            if masts:
-                say(f"deploying the scissor mast: {', '.join(task.label for task in masts)}")
-            prepared, failures = _run_tasks(pool, [*prepares, *masts], trainings_of, workers, say, show_bar)
-        wall = time.perf_counter() - started
-        state["sittings"].append({"experiments": names, "wall_seconds": round(wall, 1), "workers": workers, "failures": failures,
-                                  "finished": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())})
-        _io.atomic_write_json(out / STATE_FILE, state)
+        began = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
+        try:
+            prepared, failures = _run_sitting(names, chosen, settings, trained_models, seeds, out, workers, say, show_bar)
+        except KeyboardInterrupt:
+            _record_sitting(out, state, names, workers, began, time.perf_counter() - started, failures=[], interrupted=True)
+            raise
+        _record_sitting(out, state, names, workers, began, time.perf_counter() - started, failures=failures, interrupted=False)
         context_info = {
             "preset": dataclasses.asdict(chosen),
             "seeds": seeds,
