@@ -14,7 +14,7 @@ from mdann.reproduce import (
     EXPERIMENTS, MODEL_ORDER, PrepareTask, TaskQueue, TrainingTask, prepare_setting, preset, reproduce, training_config,
 )
 from mdann.rollout import Integrator
-from mdann.report import training_wall_time
+from mdann.report import median_step_seconds, training_wall_time
 from mdann.train import CHECKPOINT, read_checkpoint_header
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -105,6 +105,16 @@ def test_training_wall_time_adds_the_sittings(tmp_path):
     history.write_text("\n".join(json.dumps(r) for r in records) + '\n{"step": 40, "seco\n' + json.dumps({"step": 40, "seconds": 15.0}) + "\n")
     assert training_wall_time(history) == (35.0, 2)
     assert training_wall_time(tmp_path / "missing.jsonl") is None
+    assert median_step_seconds(history) == 1.0  # 10 s per 10 steps in each sitting; the resume is no interval
+
+
+def test_median_step_time_ignores_a_pause(tmp_path):
+    history = tmp_path / "history.jsonl"
+    seconds = [8.0, 9.0, 10.0, 511.0, 512.0, 513.0]  # compilation before the first record, a pause of 500 s
+    history.write_text("".join(json.dumps({"step": 10 * (i + 1), "seconds": s}) + "\n" for i, s in enumerate(seconds)))
+    assert median_step_seconds(history) == pytest.approx(0.1)
+    assert training_wall_time(history) == (513.0, 1)
+    assert median_step_seconds(tmp_path / "missing.jsonl") is None
 
 
 def _sweep_tasks(preset_name: str) -> list[TrainingTask]:

@@ -51,28 +51,53 @@ def _entry(out: Path, setting: Setting, model: str) -> dict[str, Any] | None:
     if wall is not None and summary.get("completed_steps"):
         entry["train_seconds"], entry["train_sittings"] = wall
         entry["train_seconds_per_step"] = wall[0] / summary["completed_steps"]
+        entry["train_median_seconds_per_step"] = median_step_seconds(run / "history.jsonl")
     return entry
+
+
+def _history_records(history: Path) -> list[tuple[int, float]] | None:
+    """``(step, seconds)`` of each readable record of ``history.jsonl`` (None without a file)."""
+    try:
+        lines = history.read_text().splitlines()
+    except OSError:
+        return None
+    records = []
+    for line in lines:
+        try:
+            record = json.loads(line)
+            records.append((int(record["step"]), float(record["seconds"])))
+        except (ValueError, KeyError, TypeError):
+            continue
+    return records
 
 
 def training_wall_time(history: Path) -> tuple[float, int] | None:
     """Wall seconds of a training over all its sittings, and their number, from ``history.jsonl``:
     each record's ``seconds`` counts from the start of its sitting, so a decrease marks a resumed
     run. (``run.json`` describes only the last sitting.) None when there is no readable history."""
-    try:
-        lines = history.read_text().splitlines()
-    except OSError:
+    records = _history_records(history)
+    if not records:
         return None
     total, sittings, last = 0.0, 0, None
-    for line in lines:
-        try:
-            seconds = float(json.loads(line)["seconds"])
-        except (ValueError, KeyError, TypeError):
-            continue
+    for _, seconds in records:
         if last is None or seconds < last:
             total += last or 0.0
             sittings += 1
         last = seconds
-    return (total + last, sittings) if last is not None else None
+    return total + last, sittings
+
+
+def median_step_seconds(history: Path) -> float | None:
+    """Median wall seconds per step over the logged intervals of ``history.jsonl`` (consecutive
+    records of one sitting): unlike the mean it ignores compilation at each sitting's start and the
+    time a paused or crowded run stood still. None with fewer than two records in a sitting."""
+    records = _history_records(history) or []
+    rates = [
+        (seconds - previous_seconds) / (step - previous_step)
+        for (previous_step, previous_seconds), (step, seconds) in zip(records, records[1:])
+        if step > previous_step and seconds >= previous_seconds
+    ]
+    return float(np.median(rates)) if rates else None
 
 
 def _paper_entry(experiment: str, model: str) -> dict[str, Any] | None:
@@ -239,7 +264,7 @@ def _experiment_section(name: str, table: dict[str, Any], files: list[str], seed
     else:
         lines += [
             "| method | MSE_q (m²) ours | paper | ours / paper | MSE_E (J²) ours | paper | ours / paper "
-            "| MSE_q first 5 s | MSE_E first 5 s | max abs Φ | RK4 fallbacks / failed | training wall s/step |",
+            "| MSE_q first 5 s | MSE_E first 5 s | max abs Φ | RK4 fallbacks / failed | training s/step: median / mean |",
             "|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for model in MODEL_ORDER:
@@ -256,7 +281,7 @@ def _experiment_section(name: str, table: dict[str, Any], files: list[str], seed
                 f"| {_value(entry.get('mse_q_5s'))} | {_value(entry.get('mse_e_5s'))} "
                 f"| {'—' if model in ('node', 'mechanics-nn') or violation is None else f'{violation:.1e}'} "
                 f"| {entry.get('fallback_rollouts', 0)} / {entry.get('failed_rollouts', 0)} "
-                f"| {entry.get('train_seconds_per_step', float('nan')):.3f} |"
+                f"| {_step_times(entry)} |"
             )
         lines.append("")
         if seeds > 1:
@@ -271,6 +296,11 @@ def _experiment_section(name: str, table: dict[str, Any], files: list[str], seed
             lines.append("")
     lines += [f"![{file}](figures/{file})" for file in files]
     return lines + [""]
+
+
+def _step_times(entry: dict[str, Any]) -> str:
+    median, mean = entry.get("train_median_seconds_per_step"), entry.get("train_seconds_per_step")
+    return " / ".join("—" if value is None else f"{value:.3f}" for value in (median, mean))
 
 
 def _wall_time(seconds: float) -> str:
@@ -312,8 +342,9 @@ def markdown(results: dict[str, Any], names: list[str], context: dict[str, Any],
         "- Evaluation: every test trajectory rolled out from its true initial state with dopri5 (rtol 1e-6, atol 1e-9) "
         "in float64; MSE_q = mean over time (t > 0), bodies and axes of the squared position error; MSE_E = mean over time "
         "of the squared error of the *true* energy; ± is the std over test trajectories (SPEC A18).",
-        "- Training wall s/step: a training's wall time over all its sittings (from its history) divided by its steps, on "
-        "whatever else the machine was doing (two trainings at once, one per core); a record of this run, not a benchmark "
+        "- Training s/step: the median over its logged 10-step intervals, and the mean (its wall time over all sittings, "
+        "from its history, divided by its steps; it includes compilation and any time the run was paused), on whatever else "
+        "the machine was doing (two trainings at once, one per core); a record of this run, not a benchmark "
         "(benchmarks/ has those).",
         "",
     ]
