@@ -42,7 +42,7 @@ def trajectory_figure(
     """Top row: the bobs' paths in the vertical plane over the first ``path_horizon`` seconds, truth
     and each method (truth repeated in grey under each method), to scale unless one extent is more
     than three times the other. Bottom row: the last bob's height over
-    the whole horizon, truth against the method. ``truth_q``/predictions: ``(samples, bodies, dim)``."""
+    the whole horizon, truth against the method, on the range of the true height. ``truth_q``/predictions: ``(samples, bodies, dim)``."""
     plt = _pyplot()
     methods = list(predictions)
     columns = 1 + len(methods)
@@ -54,6 +54,9 @@ def trajectory_figure(
     to_scale = max(extent[0], extent[vertical]) <= 3 * min(extent[0], extent[vertical])
     margin = np.full_like(extent, 0.15 * extent.max()) if to_scale else 0.15 * extent  # per axis when not to scale
     margin = np.maximum(margin, 1e-3 * extent.max() + 1e-12)
+    height = truth_q[:, -1, vertical]  # the bottom row's own range: the last bob's over the whole horizon
+    height_margin = max(0.15 * float(np.ptp(height)), 1e-3 * float(extent.max()) + 1e-12)
+    height_limits = (float(height.min()) - height_margin, float(height.max()) + height_margin)
     markers = ("o", "s", "^", "D", "v")
 
     def paths(axis, q, color, alpha, label_bodies):
@@ -80,9 +83,9 @@ def trajectory_figure(
         lower = axes[1, column]
         lower.plot(t, truth_q[:, -1, vertical], color="black", lw=0.8, label="ground truth")
         if name != "truth":
-            lower.plot(t, np.clip(q[:, -1, vertical], lows[vertical] - 10 * margin[vertical], highs[vertical] + 10 * margin[vertical]),
+            lower.plot(t, np.clip(q[:, -1, vertical], height_limits[0] - 10 * height_margin, height_limits[1] + 10 * height_margin),
                        color=COLORS.get(name, "tab:purple"), lw=0.8, alpha=0.9, label=LABELS.get(name, name))
-        lower.set_ylim(lows[vertical] - margin[vertical], highs[vertical] + margin[vertical])
+        lower.set_ylim(*height_limits)
         lower.set_xlabel("t (s)")
         lower.set_ylabel(f"bob {truth_q.shape[1]} height (m)")
         lower.legend(fontsize=7, loc="lower left")
