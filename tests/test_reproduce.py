@@ -182,3 +182,17 @@ def test_a_locked_or_different_reproduction_is_refused(tmp_path, capsys):
     (out / "reproduce.json").write_text(json.dumps({"preset": "paper", "seeds": 1, "sittings": []}))
     assert main(["reproduce", "table1", "--preset", "smoke", "--out", str(out)]) == 2
     assert "holds a reproduction with preset 'paper'" in capsys.readouterr().err
+
+
+def test_box_statistics_on_a_log_axis_are_those_of_the_log_values():
+    """Errors spread over decades: quartiles and whiskers of log10, so a value 10⁶× the rest is an
+    outlier and the lower whisker does not reach an order of magnitude below the box."""
+    from mdann.figures import _log_box_statistics
+
+    values = np.array([1e-3, 1e-2, 1e-2, 1e-1, 1e-1, 1e-1, 1.0, 1.0, 10.0, 1e6])
+    stats = _log_box_statistics(values)
+    assert stats["med"] == pytest.approx(1e-1)
+    assert stats["q1"] == pytest.approx(10 ** np.quantile(np.log10(values), 0.25))
+    assert stats["q3"] == pytest.approx(10 ** np.quantile(np.log10(values), 0.75))
+    assert stats["whislo"] == pytest.approx(1e-3) and stats["whishi"] == pytest.approx(10.0)
+    assert list(stats["fliers"]) == pytest.approx([1e6])

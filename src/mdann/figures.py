@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -119,9 +120,20 @@ def accumulated_error_figure(curves: Mapping[str, Mapping[str, np.ndarray]], pat
     plt.close(figure)
 
 
+def _log_box_statistics(values: np.ndarray) -> dict[str, Any]:
+    """Box-plot statistics (median, quartiles, 1.5-IQR whiskers, outliers) of ``log10(values)``,
+    mapped back to the values' scale, for a box plot on a log axis."""
+    from matplotlib.cbook import boxplot_stats
+
+    (stats,) = boxplot_stats(np.log10(values))
+    return {key: (10.0 ** np.asarray(value) if key != "label" else value) for key, value in stats.items()}
+
+
 def stiffness_figure(per_trajectory: Mapping[str, Mapping[float, Mapping[str, list[float]]]], path: Path, *, title: str) -> None:
     """Box plots over test trajectories of MSE_E (left) and MSE_q (right), grouped by m2, one box
-    per method; log y-axis. ``per_trajectory[method][m2] = {"mse_e": [...], "mse_q": [...]}``."""
+    per method; log y-axis, with the quartiles and whiskers of the log values (errors spanning decades
+    are skewed: linear whiskers would always run down to the smallest value and flag only large ones).
+    ``per_trajectory[method][m2] = {"mse_e": [...], "mse_q": [...]}``."""
     plt = _pyplot()
     methods = list(per_trajectory)
     masses = sorted({m for by_mass in per_trajectory.values() for m in by_mass})
@@ -138,8 +150,9 @@ def stiffness_figure(per_trajectory: Mapping[str, Mapping[float, Mapping[str, li
                     positions.append(group + (index - (len(methods) - 1) / 2) * width)
             if not data:
                 continue
-            boxes = axis.boxplot(data, positions=positions, widths=0.9 * width, patch_artist=True, showfliers=True,
-                                 flierprops={"markersize": 2, "alpha": 0.5}, medianprops={"color": "black"})
+            boxes = axis.bxp([_log_box_statistics(values) for values in data], positions=positions, widths=0.9 * width,
+                             patch_artist=True, showfliers=True, flierprops={"markersize": 2, "alpha": 0.5},
+                             medianprops={"color": "black"})
             for patch in boxes["boxes"]:
                 patch.set_facecolor(COLORS.get(name, "tab:purple"))
                 patch.set_alpha(0.6)
