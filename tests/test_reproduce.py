@@ -74,6 +74,33 @@ def test_an_interrupted_sitting_is_recorded(tmp_path):
     assert not (tmp_path / ".lock").exists()  # the directory is free for the sitting that resumes it
 
 
+def test_report_only_rebuilds_the_report_from_disk_beside_a_running_sitting(smoke_table2, capsys):
+    out, _ = smoke_table2
+    results_before = json.loads((out / "results.json").read_text())
+    sittings_before = json.loads((out / "reproduce.json").read_text())["sittings"]
+    (out / "report.md").unlink()
+    for figure in (out / "figures").iterdir():
+        figure.unlink()
+    (out / ".lock").write_text(str(os.getpid()))  # as if a sitting were running: report-only takes no lock
+    try:
+        capsys.readouterr()
+        assert main(["reproduce", "table2", "--preset", "smoke", "--out", str(out), "--report-only", "--json"]) == 0
+    finally:
+        (out / ".lock").unlink()
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["table2"] == results_before["table2"]  # the same metrics, read back from the runs
+    assert json.loads((out / "reproduce.json").read_text())["sittings"] == sittings_before  # no sitting added
+    report = (out / "report.md").read_text()
+    assert "7.777e+01" in report and "--report-only" not in report
+    assert (out / "figures" / "table2_trajectories.png").read_bytes()[:8] == PNG_MAGIC
+
+
+def test_report_only_needs_a_reproduction(tmp_path, capsys):
+    assert main(["reproduce", "table2", "--preset", "smoke", "--out", str(tmp_path), "--report-only"]) == 2
+    error = capsys.readouterr().err.strip()
+    assert "holds no reproduction" in error and "\n" not in error
+
+
 def test_unfinished_training_is_resumed_from_its_checkpoint(tmp_path):
     chosen = preset("smoke")
     (setting,) = EXPERIMENTS["table1"].settings

@@ -147,6 +147,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     reproduce.add_argument("--workers", type=_positive_int, default=None, help="worker processes (default: min(2, CPU cores))")
     reproduce.add_argument("--json", action="store_true", help="print results.json instead of the tables")
+    reproduce.add_argument(
+        "--report-only", action="store_true",
+        help="rebuild report.md, results.json and figures/ from what DIR holds, training nothing (also while a sitting runs)",
+    )
 
     mast = commands.add_parser(
         "mast",
@@ -320,19 +324,27 @@ def _print_results(results: dict[str, Any], names: list[str]) -> None:
             )
 
 
+def _report_command(command: str | None) -> str | None:
+    """The reproduction's own command for the report: this one without ``--report-only``."""
+    return command.replace(" --report-only", "") if command else None
+
+
 def command_reproduce(args: argparse.Namespace) -> int:
     import shlex
 
     from mdann import _io
-    from mdann.reproduce import reproduce, resolve_experiments
+    from mdann.reproduce import rebuild_report, reproduce, resolve_experiments
 
     names = resolve_experiments(args.experiment)
     command = "mdann " + " ".join(shlex.quote(part) for part in sys.argv[1:]) if sys.argv[1:] else None
-    say = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
-    models = [m.strip() for m in args.models.split(",") if m.strip()] if args.models else None
-    results = reproduce(
-        names, args.preset, args.out, seeds=args.seeds, models=models, workers=args.workers, say=say, command=command
-    )
+    if args.report_only:
+        results = rebuild_report(names, args.preset, args.out, seeds=args.seeds, command=_report_command(command))
+    else:
+        say = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
+        models = [m.strip() for m in args.models.split(",") if m.strip()] if args.models else None
+        results = reproduce(
+            names, args.preset, args.out, seeds=args.seeds, models=models, workers=args.workers, say=say, command=command
+        )
     if args.json:
         print(_io.json_text(results))
         return 0

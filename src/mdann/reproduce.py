@@ -669,6 +669,49 @@ def _record_sitting(
     _io.atomic_write_json(out / STATE_FILE, state)
 
 
+def _report_context(
+    chosen: Preset, seeds: int, command: str | None, state: dict[str, Any], integrators: dict[str, dict[str, Any]]
+) -> dict[str, Any]:
+    """What the report says about the reproduction itself: protocol, sittings, machine."""
+    return {
+        "preset": dataclasses.asdict(chosen),
+        "seeds": seeds,
+        "command": command,
+        "sittings": state["sittings"],
+        "wall_seconds": sum(s["wall_seconds"] for s in state["sittings"]),
+        "machine": {"platform": platform.platform(), "processor": platform.machine(), "cpus": os.cpu_count()},
+        "integrators": integrators,
+    }
+
+
+def rebuild_report(experiments: Sequence[str], preset_name: str, out: str | Path, *, seeds: int = 1, command: str | None = None) -> dict[str, Any]:
+    """Rewrite the report, ``results.json`` and the figures of the reproduction in ``out`` from what
+    is on disk, training nothing: the finished runs' metrics, the sittings so far. Takes no lock, so
+    it can show a long reproduction's finished cells while a sitting runs (files are replaced
+    atomically; the sitting rewrites them when it ends). Returns the results."""
+    from mdann.report import write_outputs
+
+    names = resolve_experiments(experiments)
+    chosen = preset(preset_name)
+    out = Path(out)
+    if not (out / STATE_FILE).exists():
+        raise MdannError(f"{out} holds no reproduction ({STATE_FILE} is missing); run `mdann reproduce` into it first")
+    state = _read_state(out, chosen, seeds)
+    integrators = {}
+    for setting in dict.fromkeys(s for name in names for s in EXPERIMENTS[name].settings):
+        record = _load_record(out / "data" / setting.key / INTEGRATOR_FILE)
+        if record is not None:
+            integrators[setting.key] = record
+    return write_outputs(out, names, _report_context(chosen, seeds, command, state, integrators))
+
+
+def _load_record(path: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
 def reproduce(
     experiments: Sequence[str],
     preset_name: str,
@@ -713,19 +756,10 @@ def reproduce(
             _record_sitting(out, state, names, workers, began, time.perf_counter() - started, failures=[], interrupted=True)
             raise
         _record_sitting(out, state, names, workers, began, time.perf_counter() - started, failures=failures, interrupted=False)
-        context_info = {
-            "preset": dataclasses.asdict(chosen),
-            "seeds": seeds,
-            "command": command,
-            "sittings": state["sittings"],
-            "wall_seconds": sum(s["wall_seconds"] for s in state["sittings"]),
-            "machine": {"platform": platform.platform(), "processor": platform.machine(), "cpus": os.cpu_count()},
-            "integrators": {s.key: prepared[s] for s in settings},
-        }
-        results = write_outputs(out, names, context_info)
+        results = write_outputs(out, names, _report_context(chosen, seeds, command, state, {s.key: prepared[s] for s in settings}))
     if failures:
         raise MdannError(f"{len(failures)} training(s) failed (report written without them): " + "; ".join(failures))
     return results
 
 
-__all__ = ["EXPERIMENTS", "PRESETS", "Experiment", "Preset", "Setting", "reproduce", "resolve_experiments"]
+__all__ = ["EXPERIMENTS", "PRESETS", "Experiment", "Preset", "Setting", "rebuild_report", "reproduce", "resolve_experiments"]
