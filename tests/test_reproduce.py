@@ -59,17 +59,18 @@ def test_smoke_second_run_skips_finished_work(smoke_table2):
     assert "over 2 sitting(s) (" in (out / "report.md").read_text()
 
 
-def test_an_interrupted_sitting_is_recorded(tmp_path):
-    """Ctrl-C or SIGTERM ends a sitting early; its wall time still counts towards the reproduction's."""
+@pytest.mark.parametrize("stop, failures", [(KeyboardInterrupt(), []), (OSError("disk full"), ["sitting ended by OSError: disk full"])])
+def test_an_interrupted_sitting_is_recorded(tmp_path, stop, failures):
+    """Ctrl-C, SIGTERM or a crash ends a sitting early; its wall time still counts towards the reproduction's."""
 
     def interrupt_once_training_starts(line: str) -> None:
         if line.startswith("training and evaluating"):
-            raise KeyboardInterrupt
+            raise stop
 
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(type(stop)):
         reproduce(["table2"], "smoke", tmp_path, models=["node"], workers=1, say=interrupt_once_training_starts)
     (sitting,) = json.loads((tmp_path / "reproduce.json").read_text())["sittings"]
-    assert sitting["interrupted"] is True and sitting["experiments"] == ["table2"]
+    assert sitting["interrupted"] is True and sitting["experiments"] == ["table2"] and sitting["failures"] == failures
     assert sitting["wall_seconds"] >= 0 and sitting["began"] <= sitting["finished"]
     assert not (tmp_path / ".lock").exists()  # the directory is free for the sitting that resumes it
 

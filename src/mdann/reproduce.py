@@ -752,8 +752,9 @@ def reproduce(
         began = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
         try:
             prepared, failures = _run_sitting(names, chosen, settings, trained_models, seeds, out, workers, say, show_bar)
-        except KeyboardInterrupt:
-            _record_sitting(out, state, names, workers, began, time.perf_counter() - started, failures=[], interrupted=True)
+        except BaseException as error:  # Ctrl-C, SIGTERM or a crash: the time spent still counts
+            failures = [] if isinstance(error, KeyboardInterrupt) else [f"sitting ended by {type(error).__name__}: {error}"]
+            _record_sitting(out, state, names, workers, began, time.perf_counter() - started, failures=failures, interrupted=True)
             raise
         _record_sitting(out, state, names, workers, began, time.perf_counter() - started, failures=failures, interrupted=False)
         results = write_outputs(out, names, _report_context(chosen, seeds, command, state, {s.key: prepared[s] for s in settings}))
