@@ -68,6 +68,14 @@ def atomic_write_json(path: str | os.PathLike, payload: Any) -> None:
     atomic_write_bytes(path, (json_text(payload, indent=2) + "\n").encode())
 
 
+def read_json_or_none(path: str | os.PathLike) -> Any | None:
+    """The JSON document in ``path``, or None when it is missing or unreadable (a run not done yet)."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
 def npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
     """The bytes of an uncompressed ``.npz`` archive holding ``arrays``."""
     buffer = io.BytesIO()

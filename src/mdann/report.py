@@ -24,17 +24,10 @@ def _run_dir(out: Path, setting: Setting, model: str) -> Path:
     return out / "runs" / setting.key / model
 
 
-def _load_json(path: Path) -> dict[str, Any] | None:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
-
-
 def _entry(out: Path, setting: Setting, model: str) -> dict[str, Any] | None:
     """The results entry of one run (None when it has no metrics yet)."""
     run = _run_dir(out, setting, model)
-    metrics = _load_json(run / "metrics.json")
+    metrics = _io.read_json_or_none(run / "metrics.json")
     if metrics is None:
         return None
     entry: dict[str, Any] = {key: metrics[key] for key in TABLE_KEYS + SCALAR_KEYS if key in metrics}
@@ -43,7 +36,7 @@ def _entry(out: Path, setting: Setting, model: str) -> dict[str, Any] | None:
             entry[f"{key}_across_seeds"] = metrics[f"{key}_across_seeds"]
     if "mass_ratios" in metrics:
         entry["mass_ratios"] = metrics["mass_ratios"]
-    summary = _load_json(run / "run.json") or {}
+    summary = _io.read_json_or_none(run / "run.json") or {}
     for key in ("final_loss", "seconds", "seconds_per_step", "integrator", "parameters"):
         if key in summary:
             entry[f"train_{key}" if key in ("seconds", "seconds_per_step") else key] = summary[key]
@@ -118,7 +111,7 @@ def _mast_results(out: Path) -> dict[str, Any]:
     """``{"<n>": {"exact": {...}, "learned": {...}, "paper": {...}}}`` from ``out/mast/n=<n>/*.json``."""
     table: dict[str, Any] = {}
     for path in sorted((out / "mast").glob("n=*/*.json")):
-        summary = _load_json(path)
+        summary = _io.read_json_or_none(path)
         if summary is None:
             continue
         units = str(summary["units"])
@@ -148,7 +141,7 @@ def collect(out: Path, names: list[str]) -> tuple[dict[str, Any], dict[str, Any]
                     if entry is None:
                         continue
                     table.setdefault(model, {})[f"{mass:g}"] = entry
-                    metrics = _load_json(_run_dir(out, setting, model) / "metrics.json") or {}
+                    metrics = _io.read_json_or_none(_run_dir(out, setting, model) / "metrics.json") or {}
                     boxes.setdefault(model, {})[mass] = metrics.get("per_trajectory", {})
             results[name] = table
             per_trajectory[name] = boxes

@@ -699,17 +699,10 @@ def rebuild_report(experiments: Sequence[str], preset_name: str, out: str | Path
     state = _read_state(out, chosen, seeds)
     integrators = {}
     for setting in dict.fromkeys(s for name in names for s in EXPERIMENTS[name].settings):
-        record = _load_record(out / "data" / setting.key / INTEGRATOR_FILE)
+        record = _io.read_json_or_none(out / "data" / setting.key / INTEGRATOR_FILE)
         if record is not None:
             integrators[setting.key] = record
     return write_outputs(out, names, _report_context(chosen, seeds, command, state, integrators))
-
-
-def _load_record(path: Path) -> dict[str, Any] | None:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
 
 
 def reproduce(
