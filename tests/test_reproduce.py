@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 
@@ -14,7 +15,7 @@ from mdann.reproduce import (
     EXPERIMENTS, MODEL_ORDER, PrepareTask, TaskQueue, TrainingTask, prepare_setting, preset, reproduce, training_config,
 )
 from mdann.rollout import Integrator
-from mdann.report import median_step_seconds, training_wall_time
+from mdann.report import median_step_seconds, pending, training_wall_time
 from mdann.train import CHECKPOINT, read_checkpoint_header
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -45,6 +46,7 @@ def test_smoke_writes_report_results_and_figures(smoke_table2, capsys):
     for name in ("table2_trajectories.png", "table2_accumulated_error.png"):
         assert (out / "figures" / name).read_bytes()[:8] == PNG_MAGIC
         assert f"figures/{name}" in report
+    assert results["pending"] == {}  # a complete reproduction waits for nothing
 
 
 def test_smoke_second_run_skips_finished_work(smoke_table2):
@@ -115,6 +117,11 @@ def test_unfinished_training_is_resumed_from_its_checkpoint(tmp_path):
     half = chosen.steps // 2
     train(load_dataset(data), training_config(task), task.run, until=half, report=lambda line: None, progress=False)
     assert read_checkpoint_header(tmp_path / "runs" / setting.key / "node" / CHECKPOINT)["step"] == half
+    waiting = pending(tmp_path, ["table1"], dataclasses.asdict(chosen), [f"{setting.key} · clnn: training diverged"])
+    assert waiting == {"table1": {
+        "node": f"unfinished: step {half} of {chosen.steps}", "mechanics-nn": "not started",
+        "clnn": "failed in the last sitting: training diverged", "mdann": "not started",
+    }}
 
     reproduce(["table1"], "smoke", tmp_path, models=["node"], workers=1, say=lambda line: None)
     run = tmp_path / "runs" / setting.key / "node"
@@ -124,6 +131,7 @@ def test_unfinished_training_is_resumed_from_its_checkpoint(tmp_path):
     assert training_wall_time(run / "history.jsonl")[1] == 2  # two sittings
     results = json.loads((tmp_path / "results.json").read_text())
     assert list(results["table1"]) == ["node"]
+    assert results["pending"]["table1"] == {model: "not started" for model in ("mechanics-nn", "clnn", "mdann")}
 
 
 def test_training_wall_time_adds_the_sittings(tmp_path):

@@ -284,6 +284,7 @@ def command_evaluate(args: argparse.Namespace) -> int:
 
 def _print_results(results: dict[str, Any], names: list[str]) -> None:
     from mdann.figures import LABELS
+    from mdann.report import pending_summary
     from mdann.reproduce import EXPERIMENTS, MODEL_ORDER
 
     def cell(stats: dict[str, Any] | None) -> str:
@@ -304,18 +305,25 @@ def _print_results(results: dict[str, Any], names: list[str]) -> None:
                             f"{row['max_speed_error']:>15.2e}{reported.get('speed_error', '—')!s:>8}"
                             f"{row['max_constraint_error']:>10.1e}{reported.get('constraint_error', '—')!s:>9}"
                         )
+            for units, statuses in results.get("pending", {}).get(name, {}).items():
+                for control, status in statuses.items():
+                    print(f"{units:<4}{control:<9}  {status}")
             continue
         if name == "stiffness":
             masses = sorted({float(m) for by_mass in table.values() for m in by_mass})
             print(f"{'MSE_E (J²) by m2':<16}" + "".join(f"{LABELS[m]:>22}" for m in MODEL_ORDER if m in table))
             for mass in masses:
                 print(f"{mass:<16g}" + "".join(f"{cell(table[m].get(f'{mass:g}', {}).get('mse_e')):>22}" for m in MODEL_ORDER if m in table))
+            waiting = results.get("pending", {}).get(name, {})
+            for model in MODEL_ORDER:
+                if model in waiting:
+                    print(f"  {LABELS[model]}, m2 = {pending_summary(waiting[model])}")
             continue
         print(f"{'method':<13}{'MSE_q ours':>22}{'MSE_q paper':>22}{'MSE_E ours':>22}{'MSE_E paper':>22}")
         for model in MODEL_ORDER:
             entry = table.get(model)
             if entry is None:
-                print(f"{LABELS[model]:<13}{'failed':>22}")
+                print(f"{LABELS[model]:<13}  {results.get('pending', {}).get(name, {}).get(model, 'not run')}")
                 continue
             reported = entry.get("paper", {})
             print(

@@ -93,6 +93,61 @@ def median_step_seconds(history: Path) -> float | None:
     return float(np.median(rates)) if rates else None
 
 
+def _failure(label: str, failures: list[str]) -> str | None:
+    """The message of ``label``'s failure among a sitting's ``failures`` ("<label>: <message>")."""
+    for failure in failures:
+        if failure.startswith(label + ": "):
+            return "failed in the last sitting: " + failure[len(label) + 2:][:120]
+    return None
+
+
+def run_status(out: Path, setting: Setting, model: str, steps: int, failures: list[str]) -> str:
+    """What a cell without metrics is waiting for, read from its run directory: failed in the last
+    recorded sitting, unfinished (at its last logged step), trained but not yet evaluated, or not started."""
+    failed = _failure(f"{setting.key} · {model}", failures)
+    if failed:
+        return failed
+    records = _history_records(_run_dir(out, setting, model) / "history.jsonl")
+    if not records:
+        return "not started"
+    step = records[-1][0]
+    return "trained, not yet evaluated" if step >= steps else f"unfinished: step {step} of {steps}"
+
+
+def pending(out: Path, names: list[str], preset: dict[str, Any], failures: list[str]) -> dict[str, Any]:
+    """The status of every cell that has no result yet, shaped like the results: ``{"<experiment>":
+    {"<method>": status}}``; ``{"stiffness": {"<method>": {"<m2>": status}}}``; ``{"table3": {"<n>":
+    {"<control>": status}}}``. Empty once the reproduction is complete."""
+    cells: dict[str, Any] = {}
+    for name in names:
+        if name == "table3":
+            for control, units in (("exact", preset["mast_units"]), ("learned", preset["learned_mast_units"])):
+                for n in units:
+                    if _io.read_json_or_none(out / "mast" / f"n={n}" / f"{control}.json") is None:
+                        status = _failure(f"mast n={n} · {control}", failures) or "not yet deployed"
+                        cells.setdefault(name, {}).setdefault(str(n), {})[control] = status
+            continue
+        for setting in EXPERIMENTS[name].settings:
+            for model in MODEL_ORDER:
+                if _io.read_json_or_none(_run_dir(out, setting, model) / "metrics.json") is not None:
+                    continue
+                status = run_status(out, setting, model, preset["steps"], failures)
+                if name == "stiffness":
+                    cells.setdefault(name, {}).setdefault(model, {})[f"{dict(setting.parameters)['m2']:g}"] = status
+                else:
+                    cells.setdefault(name, {})[model] = status
+    return cells
+
+
+def pending_summary(statuses: dict[str, str]) -> str:
+    """``{"100": "not started", "200": "not started", "300": "training: …"}`` as
+    ``"100, 200: not started; 300: training: …"`` (the keys of one status together)."""
+    grouped: dict[str, list[str]] = {}
+    for key, status in statuses.items():
+        grouped.setdefault(status, []).append(key)
+    return "; ".join(f"{', '.join(keys)}: {status}" for status, keys in grouped.items())
+
+
 def _paper_entry(experiment: str, model: str) -> dict[str, Any] | None:
     reported = paper.REPORTED.get(experiment, {}).get(model)
     if reported is None:
@@ -211,7 +266,8 @@ def _ratio(ours: dict[str, float] | None, theirs: dict[str, float] | None) -> st
     return f"{ours['mean'] / theirs['mean']:.2g}×"
 
 
-def _experiment_section(name: str, table: dict[str, Any], files: list[str], seeds: int) -> list[str]:
+def _experiment_section(name: str, table: dict[str, Any], files: list[str], seeds: int, waiting: dict[str, Any]) -> list[str]:
+    """One experiment's section of ``report.md``; ``waiting`` holds the status of its cells without metrics."""
     experiment = EXPERIMENTS[name]
     lines = [f"## {experiment.title}", ""]
     if name == "table3":
@@ -234,6 +290,9 @@ def _experiment_section(name: str, table: dict[str, Any], files: list[str], seed
                     f"| {row['max_velocity_constraint_error']:.2e} | {row['max_acceleration_constraint_error']:.2e} "
                     f"| {'—' if difference is None else f'{difference:.2e}'} | {row['wall_seconds'] + row.get('training_seconds', 0.0):.1f} |"
                 )
+        for units, statuses in waiting.items():
+            for control, status in statuses.items():
+                lines.append(f"| {units} | {control} | {status} |" + " |" * 11)
         lines += [
             "",
             "Exact: inverse dynamics with the driving constraint (u from its multiplier; the last column compares it "
@@ -253,6 +312,9 @@ def _experiment_section(name: str, table: dict[str, Any], files: list[str], seed
                 cells = [_value(table[m].get(f"{mass:g}", {}).get(key)) for m in MODEL_ORDER if m in table]
                 lines.append(f"| {mass:g} | " + " | ".join(cells) + " |")
             lines.append("")
+        missing = [f"- {figures.LABELS[m]}, m2 = {pending_summary(waiting[m])}" for m in MODEL_ORDER if m in waiting]
+        if missing:
+            lines += ["Not yet in these tables:", "", *missing, ""]
         lines += [f"Paper: {paper.STIFFNESS_CLAIMS}", ""]
     else:
         lines += [
@@ -263,7 +325,7 @@ def _experiment_section(name: str, table: dict[str, Any], files: list[str], seed
         for model in MODEL_ORDER:
             entry = table.get(model)
             if entry is None:
-                lines.append(f"| {figures.LABELS[model]} | not run or failed | | | | | | | | | | |")
+                lines.append(f"| {figures.LABELS[model]} | {waiting.get(model, 'not run')} | | | | | | | | | | |")
                 continue
             reported = entry.get("paper", {})
             violation = entry.get("max_constraint_violation")
@@ -342,7 +404,7 @@ def markdown(results: dict[str, Any], names: list[str], context: dict[str, Any],
         "",
     ]
     for name in names:
-        lines += _experiment_section(name, results.get(name, {}), written.get(name, []), context["seeds"])
+        lines += _experiment_section(name, results.get(name, {}), written.get(name, []), context["seeds"], results["pending"].get(name, {}))
     if notes:
         lines += ["## Discussion", "", notes.strip(), ""]
     return "\n".join(lines)
@@ -353,6 +415,8 @@ def write_outputs(out: Path, names: list[str], context: dict[str, Any]) -> dict[
     from mdann.data import _versions
 
     tables, per_trajectory = collect(out, names)
+    sittings = context["sittings"]
+    waiting = pending(out, names, context["preset"], sittings[-1].get("failures", []) if sittings else [])
     results: dict[str, Any] = {
         "preset": context["preset"]["name"],
         "preset_settings": context["preset"],
@@ -362,6 +426,7 @@ def write_outputs(out: Path, names: list[str], context: dict[str, Any]) -> dict[
         "machine": context["machine"],
         "versions": _versions(),
         **tables,
+        "pending": waiting,
     }
     written = _figures(out, names, per_trajectory)
     notes_path = out / NOTES_FILE
