@@ -5,17 +5,20 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+import mdann
 from mdann import paper
 from mdann.cli import main
 from mdann.reproduce import (
     EXPERIMENTS, MODEL_ORDER, PrepareTask, TaskQueue, TrainingTask, prepare_setting, preset, reproduce, training_config,
 )
 from mdann.rollout import Integrator
-from mdann.report import median_step_seconds, pending, training_wall_time
+from mdann.report import _code_revisions, median_step_seconds, pending, training_wall_time
 from mdann.train import CHECKPOINT, read_checkpoint_header
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -59,6 +62,23 @@ def test_smoke_second_run_skips_finished_work(smoke_table2):
     assert {model: (runs / model / "metrics.json").read_text() for model in MODEL_ORDER} == metrics_before
     assert len(json.loads((out / "reproduce.json").read_text())["sittings"]) == 2
     assert "over 2 sitting(s) (" in (out / "report.md").read_text()
+
+
+def test_a_sitting_records_the_commit_of_its_source(smoke_table2):
+    out, _ = smoke_table2
+    package = Path(mdann.__file__).resolve().parent
+    head = subprocess.run(["git", "-C", str(package), "rev-parse", "HEAD"], capture_output=True, text=True)
+    commit = json.loads((out / "reproduce.json").read_text())["sittings"][0]["mdann_commit"]
+    if head.returncode != 0:  # mdann installed from a copy, not a checkout
+        assert commit is None
+    else:
+        assert commit.removesuffix("+modified") == head.stdout.strip()[:12]
+    assert f"Code: mdann commit {commit or 'unknown'} (sitting" in (out / "report.md").read_text()
+
+
+def test_code_revisions_group_consecutive_sittings():
+    sittings = [{"mdann_commit": "a"}, {"mdann_commit": "a"}, {}, {"mdann_commit": "b+modified"}]
+    assert _code_revisions(sittings) == "mdann commit a (sittings 1–2), unknown (sitting 3), b+modified (sitting 4)"
 
 
 @pytest.mark.parametrize("stop, failures", [(KeyboardInterrupt(), []), (OSError("disk full"), ["sitting ended by OSError: disk full"])])

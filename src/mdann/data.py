@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import functools
 import hashlib
 import json
 import math
 import platform
+import subprocess
 import time
 import zipfile
 from collections.abc import Callable
@@ -234,7 +236,26 @@ def summarize(system: AbstractBenchmarkSystem, split: Trajectories) -> dict[str,
     }
 
 
-def _versions() -> dict[str, str]:
+@functools.cache
+def source_revision() -> str | None:
+    """The git commit mdann's own source was loaded from (12 hex digits, ``+modified`` when its files
+    differ from that commit), or None when it is not a git checkout (an installed wheel, a copy)."""
+    import mdann
+
+    package = Path(mdann.__file__).resolve().parent
+
+    def git(*arguments: str) -> str:
+        return subprocess.run(["git", "-C", str(package), *arguments], capture_output=True, text=True, timeout=20, check=True).stdout
+
+    try:
+        commit = git("rev-parse", "--short=12", "HEAD").strip()
+        modified = git("status", "--porcelain", "--untracked-files=no", "--", ".").strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return commit + ("+modified" if modified else "") if commit else None
+
+
+def _versions() -> dict[str, str | None]:
     import diffrax
     import equinox
 
@@ -242,6 +263,7 @@ def _versions() -> dict[str, str]:
 
     return {
         "mdann": mdann.__version__,
+        "mdann_commit": source_revision(),
         "jax": jax.__version__,
         "jaxlib": jax.lib.__version__ if hasattr(jax.lib, "__version__") else jax.__version__,
         "equinox": equinox.__version__,

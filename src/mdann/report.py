@@ -368,6 +368,24 @@ def _interrupted(sittings: list[dict[str, Any]]) -> str:
     return f", {count} of them interrupted and resumed" if count else ""
 
 
+def _code_revisions(sittings: list[dict[str, Any]]) -> str:
+    """The git commits of mdann's source over the sittings, in order, with the sittings of each
+    (a sitting recorded before commits were, or run from outside a checkout, counts as unknown)."""
+    if not sittings:
+        return "no sitting recorded"
+    runs: list[tuple[str, list[int]]] = []
+    for number, sitting in enumerate(sittings, start=1):
+        commit = sitting.get("mdann_commit") or "unknown"
+        if runs and runs[-1][0] == commit:
+            runs[-1][1].append(number)
+        else:
+            runs.append((commit, [number]))
+
+    def span(numbers: list[int]) -> str:
+        return f"sitting {numbers[0]}" if len(numbers) == 1 else f"sittings {numbers[0]}–{numbers[-1]}"
+    return "mdann commit " + ", ".join(f"{commit} ({span(numbers)})" for commit, numbers in runs)
+
+
 def markdown(results: dict[str, Any], names: list[str], context: dict[str, Any], written: dict[str, list[str]], notes: str | None) -> str:
     preset = context["preset"]
     sittings = context["sittings"]
@@ -379,7 +397,8 @@ def markdown(results: dict[str, Any], names: list[str], context: dict[str, Any],
         f"Wall time: {_wall_time(context['wall_seconds'])} over {len(sittings)} sitting(s){_interrupted(sittings)} "
         f"(a sitting that found everything on disk only rebuilds the report).  ",
         f"Machine: {context['machine']['platform']}, {context['machine']['cpus']} CPU cores.  ",
-        "Versions: " + ", ".join(f"{k} {v}" for k, v in results["versions"].items()) + ".",
+        "Versions: " + ", ".join(f"{k} {v}" for k, v in results["versions"].items() if k != "mdann_commit") + ".  ",
+        f"Code: {_code_revisions(sittings)}.",
         "",
         "## Protocol",
         "",

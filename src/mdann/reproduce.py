@@ -662,9 +662,12 @@ def _record_sitting(
 ) -> None:
     """Append this sitting to ``reproduce.json`` (also when interrupted, so that the wall time of a
     reproduction done in several sittings adds up)."""
+    from mdann.data import source_revision
+
     state["sittings"].append({
         "experiments": names, "wall_seconds": round(wall, 1), "workers": workers, "failures": failures,
         "began": began, "finished": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "interrupted": interrupted,
+        "mdann_commit": source_revision(),
     })
     _io.atomic_write_json(out / STATE_FILE, state)
 
