@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from mdann.metrics import evaluate, predict, score
+from mdann.metrics import CURVES_FILE, METRICS_FILE, evaluate, evaluation_floor, predict, score
 from mdann.models import AbstractDynamicsModel, true_dynamics
 
 G = 9.81
@@ -44,6 +44,25 @@ def test_true_dynamics_evaluate_to_solver_tolerance(tiny_datasets):
     metrics, _ = evaluate(true_dynamics(dataset.system), dataset)
     assert metrics["mse_q"]["mean"] < 1e-10 and metrics["failed_rollouts"] == 0 and metrics["fallback_rollouts"] == 0
     assert metrics["mass_ratios"]["learned"] == metrics["mass_ratios"]["true"]
+
+
+def test_evaluation_floor_is_the_exact_dynamics_scored_and_kept(tiny_datasets, tmp_path):
+    """The floor is the true model through the evaluation solver, written once and reused while the
+    dataset is the same; a floor of another dataset is recomputed."""
+    import json
+
+    _, dataset = tiny_datasets["double"]
+    floor = evaluation_floor(dataset, tmp_path / "floor")
+    expected, _ = evaluate(true_dynamics(dataset.system), dataset)
+    assert floor["mse_q"] == expected["mse_q"] and floor["mse_e"] == expected["mse_e"]
+    assert 0 < floor["mse_q"]["mean"] < 1e-6  # the ground truth was solved by Dopri8 at 1e-10: only dopri5's error is left
+    assert json.loads((tmp_path / "floor" / METRICS_FILE).read_text())["dataset_fingerprint"] == dataset.fingerprint
+    written = (tmp_path / "floor" / CURVES_FILE).stat().st_mtime_ns
+    assert evaluation_floor(dataset, tmp_path / "floor") == floor
+    assert (tmp_path / "floor" / CURVES_FILE).stat().st_mtime_ns == written
+    stale = json.loads((tmp_path / "floor" / METRICS_FILE).read_text())
+    (tmp_path / "floor" / METRICS_FILE).write_text(json.dumps({**stale, "dataset_fingerprint": "another"}))
+    assert evaluation_floor(dataset, tmp_path / "floor")["dataset_fingerprint"] == dataset.fingerprint
 
 
 def test_predictions_do_not_depend_on_the_chunking(tiny_datasets):

@@ -309,11 +309,13 @@ def _print_results(results: dict[str, Any], names: list[str]) -> None:
                 for control, status in statuses.items():
                     print(f"{units:<4}{control:<9}  {status}")
             continue
+        floor = results.get("evaluation_floor", {}).get(name, {})
         if name == "stiffness":
             masses = sorted({float(m) for by_mass in table.values() for m in by_mass})
-            print(f"{'MSE_E (J²) by m2':<16}" + "".join(f"{LABELS[m]:>22}" for m in MODEL_ORDER if m in table))
+            print(f"{'MSE_E (J²) by m2':<16}" + "".join(f"{LABELS[m]:>22}" for m in MODEL_ORDER if m in table) + f"{'exact, same solver':>22}")
             for mass in masses:
-                print(f"{mass:<16g}" + "".join(f"{cell(table[m].get(f'{mass:g}', {}).get('mse_e')):>22}" for m in MODEL_ORDER if m in table))
+                print(f"{mass:<16g}" + "".join(f"{cell(table[m].get(f'{mass:g}', {}).get('mse_e')):>22}" for m in MODEL_ORDER if m in table)
+                      + f"{cell(floor.get(f'{mass:g}', {}).get('mse_e')):>22}")
             waiting = results.get("pending", {}).get(name, {})
             for model in MODEL_ORDER:
                 if model in waiting:
@@ -330,6 +332,8 @@ def _print_results(results: dict[str, Any], names: list[str]) -> None:
                 f"{LABELS[model]:<13}{cell(entry.get('mse_q')):>22}{cell(reported.get('mse_q')):>22}"
                 f"{cell(entry.get('mse_e')):>22}{cell(reported.get('mse_e')):>22}"
             )
+        if floor:  # the exact dynamics through the same evaluation solver: what the solver alone leaves
+            print(f"{'exact (floor)':<13}{cell(floor.get('mse_q')):>22}{'':>22}{cell(floor.get('mse_e')):>22}")
 
 
 def _report_command(command: str | None) -> str | None:

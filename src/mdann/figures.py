@@ -14,8 +14,11 @@ from typing import Any
 
 import numpy as np
 
-LABELS = {"node": "NODE", "mechanics-nn": "MechanicsNN", "clnn": "CLNN", "mdann": "MDANN", "truth": "ground truth"}
-COLORS = {"node": "tab:orange", "mechanics-nn": "tab:green", "clnn": "tab:blue", "mdann": "tab:red", "truth": "black"}
+LABELS = {
+    "node": "NODE", "mechanics-nn": "MechanicsNN", "clnn": "CLNN", "mdann": "MDANN", "truth": "ground truth",
+    "exact": "exact dynamics, same solver",
+}
+COLORS = {"node": "tab:orange", "mechanics-nn": "tab:green", "clnn": "tab:blue", "mdann": "tab:red", "truth": "black", "exact": "0.35"}
 
 
 def _pyplot():
@@ -98,7 +101,8 @@ def trajectory_figure(
 
 def accumulated_error_figure(curves: Mapping[str, Mapping[str, np.ndarray]], path: Path, *, title: str) -> None:
     """Accumulated MSE ``A(t) = mean_{t' ≤ t} ē(t')`` (solid; ``A(15 s)`` is the table value) and the
-    instantaneous mean ``ē(t)`` (faint), position and energy, log y-axis."""
+    instantaneous mean ``ē(t)`` (faint), position and energy, log y-axis; the entry ``"exact"`` (the
+    exact dynamics through the same solver) is dashed."""
     plt = _pyplot()
     figure, axes = plt.subplots(1, 2, figsize=(11, 4))
     for axis, key, unit in ((axes[0], "q", "position MSE (m²)"), (axes[1], "e", "energy MSE (J²)")):
@@ -107,8 +111,9 @@ def accumulated_error_figure(curves: Mapping[str, Mapping[str, np.ndarray]], pat
             t = np.asarray(curve["t"])
             instantaneous = np.where(np.asarray(curve[f"mse_{key}"]) > 0, curve[f"mse_{key}"], np.nan)
             accumulated = np.where(np.asarray(curve[f"accumulated_mse_{key}"]) > 0, curve[f"accumulated_mse_{key}"], np.nan)
-            axis.plot(t, instantaneous, color=color, lw=0.6, alpha=0.3)
-            axis.plot(t, accumulated, color=color, lw=1.6, label=LABELS.get(name, name))
+            style = "--" if name == "exact" else "-"  # the evaluation solver's own error: a floor, not a method
+            axis.plot(t, instantaneous, color=color, lw=0.6, alpha=0.3, ls=style)
+            axis.plot(t, accumulated, color=color, lw=1.6, label=LABELS.get(name, name), ls=style)
         axis.set_yscale("log")
         axis.set_xlabel("t (s)")
         axis.set_ylabel(unit)

@@ -20,7 +20,7 @@ import numpy as np
 from mdann import _io
 from mdann.data import Dataset, Trajectories
 from mdann.mechanics import AbstractMechanicalSystem
-from mdann.models import ConstrainedLagrangian, cast_floating
+from mdann.models import ConstrainedLagrangian, cast_floating, true_dynamics
 from mdann.rollout import Integrator, rollout_batch
 from mdann.simulate import require_float64
 
@@ -181,4 +181,30 @@ def evaluate_run(run: str | Path, dataset: Dataset) -> dict[str, Any]:
     metrics["dataset_fingerprint"] = dataset.fingerprint
     _io.atomic_write_bytes(run / CURVES_FILE, _io.npz_bytes(curves))
     _io.atomic_write_json(run / METRICS_FILE, metrics)
+    return metrics
+
+
+FLOOR_DIRECTORY = "evaluation_floor"
+
+
+def evaluation_floor(dataset: Dataset, directory: str | Path) -> dict[str, Any]:
+    """The metrics of the *exact* dynamics (true mass matrix and potential through the KKT core)
+    rolled out on the test split exactly as a trained model is: what the evaluation integrator's own
+    error contributes to every table entry, the smallest error the metric can show. Writes
+    ``metrics.json`` and ``curves.npz`` into ``directory``; reused while the dataset and the
+    evaluation integrator are unchanged."""
+    directory = Path(directory)
+    existing = _io.read_json_or_none(directory / METRICS_FILE)
+    if (
+        existing is not None
+        and existing.get("dataset_fingerprint") == dataset.fingerprint
+        and existing.get("integrator") == EVALUATION_INTEGRATOR.describe()
+        and (directory / CURVES_FILE).exists()
+    ):
+        return existing
+    metrics, curves = evaluate(true_dynamics(dataset.system), dataset, model_name="exact dynamics")
+    metrics["dataset_fingerprint"] = dataset.fingerprint
+    directory.mkdir(parents=True, exist_ok=True)
+    _io.atomic_write_bytes(directory / CURVES_FILE, _io.npz_bytes(curves))
+    _io.atomic_write_json(directory / METRICS_FILE, metrics)
     return metrics

@@ -18,6 +18,7 @@ SCALAR_KEYS = (
     "relative_error_geomean_100_steps", "energy_relative_error_geomean", "trained_steps", "n_trajectories",
 )
 NOTES_FILE = "notes.md"
+FLOOR = "exact"  # the exact dynamics' entry among the methods of a figure
 
 
 def _run_dir(out: Path, setting: Setting, model: str) -> Path:
@@ -46,6 +47,39 @@ def _entry(out: Path, setting: Setting, model: str) -> dict[str, Any] | None:
         entry["train_seconds_per_step"] = wall[0] / summary["completed_steps"]
         entry["train_median_seconds_per_step"] = median_step_seconds(run / "history.jsonl")
     return entry
+
+
+def _floor_directory(out: Path, setting: Setting) -> Path:
+    from mdann.metrics import FLOOR_DIRECTORY
+
+    return out / "data" / setting.key / FLOOR_DIRECTORY
+
+
+def _floor_entry(out: Path, setting: Setting) -> dict[str, Any] | None:
+    """The results entry of the exact dynamics scored like a model (None before it was computed)."""
+    metrics = _io.read_json_or_none(_floor_directory(out, setting) / "metrics.json")
+    if metrics is None:
+        return None
+    return {key: metrics[key] for key in TABLE_KEYS + SCALAR_KEYS + ("per_trajectory",) if key in metrics}
+
+
+def evaluation_floors(out: Path, names: list[str]) -> dict[str, Any]:
+    """``{"<experiment>": entry}``, ``{"stiffness": {"<m2>": entry}}``: the exact dynamics through the
+    evaluation integrator, the error the solver alone leaves in every method's entry."""
+    floors: dict[str, Any] = {}
+    for name in names:
+        if name == "table3":
+            continue
+        for setting in EXPERIMENTS[name].settings:
+            entry = _floor_entry(out, setting)
+            if entry is None:
+                continue
+            entry = {key: value for key, value in entry.items() if key != "per_trajectory"}
+            if name == "stiffness":
+                floors.setdefault(name, {})[f"{dict(setting.parameters)['m2']:g}"] = entry
+            else:
+                floors[name] = entry
+    return floors
 
 
 def _history_records(history: Path) -> list[tuple[int, float]] | None:
@@ -198,6 +232,10 @@ def collect(out: Path, names: list[str]) -> tuple[dict[str, Any], dict[str, Any]
                     table.setdefault(model, {})[f"{mass:g}"] = entry
                     metrics = _io.read_json_or_none(_run_dir(out, setting, model) / "metrics.json") or {}
                     boxes.setdefault(model, {})[mass] = metrics.get("per_trajectory", {})
+            for setting in experiment.settings:
+                floor = _floor_entry(out, setting)
+                if floor is not None and boxes:
+                    boxes.setdefault(FLOOR, {})[dict(setting.parameters)["m2"]] = floor.get("per_trajectory", {})
             results[name] = table
             per_trajectory[name] = boxes
         else:
@@ -247,6 +285,10 @@ def _figures(out: Path, names: list[str], per_trajectory: dict[str, Any]) -> dic
                     title=f"{experiment.title}: test trajectory 1",
                 )
                 files.append(path.name)
+                floor_curves = _floor_directory(out, setting) / "curves.npz"
+                if floor_curves.exists():
+                    with np.load(floor_curves) as archive:
+                        curves[FLOOR] = {key: archive[key] for key in archive.files}
                 path = directory / f"{name}_accumulated_error.png"
                 figures.accumulated_error_figure(curves, path, title=f"{experiment.title}: mean over test trajectories")
                 files.append(path.name)
@@ -266,8 +308,18 @@ def _ratio(ours: dict[str, float] | None, theirs: dict[str, float] | None) -> st
     return f"{ours['mean'] / theirs['mean']:.2g}×"
 
 
-def _experiment_section(name: str, table: dict[str, Any], files: list[str], seeds: int, waiting: dict[str, Any]) -> list[str]:
-    """One experiment's section of ``report.md``; ``waiting`` holds the status of its cells without metrics."""
+FLOOR_NOTE = (
+    "The last row is the exact dynamics (true mass matrix and potential) rolled out by the same evaluation "
+    "integrator as the methods: the error the integrator alone leaves. An entry near it measures the evaluation "
+    "solver more than the method (errors of a model and of the solver can also partly cancel)."
+)
+
+
+def _experiment_section(
+    name: str, table: dict[str, Any], files: list[str], seeds: int, waiting: dict[str, Any], floor: dict[str, Any]
+) -> list[str]:
+    """One experiment's section of ``report.md``; ``waiting`` holds the status of its cells without
+    metrics, ``floor`` the exact dynamics' entry (for ``stiffness`` by m2)."""
     experiment = EXPERIMENTS[name]
     lines = [f"## {experiment.title}", ""]
     if name == "table3":
@@ -306,12 +358,13 @@ def _experiment_section(name: str, table: dict[str, Any], files: list[str], seed
         masses = sorted({float(m) for by_mass in table.values() for m in by_mass})
         for key, label in (("mse_e", "MSE_E (J², 15 s)"), ("mse_q", "MSE_q (m², 15 s)"), ("mse_q_5s", "MSE_q (m², first 5 s)")):
             lines += [f"{label}, mean ± std over test trajectories:", ""]
-            lines.append("| m2 | " + " | ".join(figures.LABELS[m] for m in MODEL_ORDER if m in table) + " |")
-            lines.append("|---" * (1 + sum(m in table for m in MODEL_ORDER)) + "|")
+            lines.append("| m2 | " + " | ".join(figures.LABELS[m] for m in MODEL_ORDER if m in table) + f" | {figures.LABELS[FLOOR]} |")
+            lines.append("|---" * (2 + sum(m in table for m in MODEL_ORDER)) + "|")
             for mass in masses:
                 cells = [_value(table[m].get(f"{mass:g}", {}).get(key)) for m in MODEL_ORDER if m in table]
-                lines.append(f"| {mass:g} | " + " | ".join(cells) + " |")
+                lines.append(f"| {mass:g} | " + " | ".join(cells) + f" | {_value(floor.get(f'{mass:g}', {}).get(key))} |")
             lines.append("")
+        lines += [FLOOR_NOTE.replace("The last row", "The last column"), ""]
         missing = [f"- {figures.LABELS[m]}, m2 = {pending_summary(waiting[m])}" for m in MODEL_ORDER if m in waiting]
         if missing:
             lines += ["Not yet in these tables:", "", *missing, ""]
@@ -338,6 +391,13 @@ def _experiment_section(name: str, table: dict[str, Any], files: list[str], seed
                 f"| {entry.get('fallback_rollouts', 0)} / {entry.get('failed_rollouts', 0)} "
                 f"| {_step_times(entry)} |"
             )
+        if floor:
+            lines.append(
+                f"| {figures.LABELS[FLOOR]} | {_value(floor.get('mse_q'))} | | | {_value(floor.get('mse_e'))} | | "
+                f"| {_value(floor.get('mse_q_5s'))} | {_value(floor.get('mse_e_5s'))} | {floor.get('max_constraint_violation', 0):.1e} "
+                f"| {floor.get('fallback_rollouts', 0)} / {floor.get('failed_rollouts', 0)} | |"
+            )
+            lines += ["", FLOOR_NOTE]
         lines.append("")
         if seeds > 1:
             lines += ["Across seeds (mean ± std of the per-seed trajectory means):", "",
@@ -423,7 +483,10 @@ def markdown(results: dict[str, Any], names: list[str], context: dict[str, Any],
         "",
     ]
     for name in names:
-        lines += _experiment_section(name, results.get(name, {}), written.get(name, []), context["seeds"], results["pending"].get(name, {}))
+        lines += _experiment_section(
+            name, results.get(name, {}), written.get(name, []), context["seeds"], results["pending"].get(name, {}),
+            results["evaluation_floor"].get(name, {}),
+        )
     if notes:
         lines += ["## Discussion", "", notes.strip(), ""]
     return "\n".join(lines)
@@ -446,6 +509,7 @@ def write_outputs(out: Path, names: list[str], context: dict[str, Any]) -> dict[
         "versions": _versions(),
         **tables,
         "pending": waiting,
+        "evaluation_floor": evaluation_floors(out, names),
     }
     written = _figures(out, names, per_trajectory)
     notes_path = out / NOTES_FILE

@@ -301,15 +301,18 @@ class PrepareTask:
 
 @_worker_task
 def prepare_setting(setting: Setting, preset: Preset, directory: str, batch: int) -> dict[str, Any]:
-    """Generate (or reuse) the dataset of ``setting`` and choose its training integrator once, by
-    the integrator floor (the same for every model; stored beside the dataset)."""
+    """Generate (or reuse) the dataset of ``setting``, score the exact dynamics on it as a model is
+    scored (the evaluation floor, for the report), and choose its training integrator once, by the
+    integrator floor (the same for every model). All three are stored in the dataset's directory."""
     from mdann.data import ensure_dataset
+    from mdann.metrics import FLOOR_DIRECTORY, evaluation_floor
     from mdann.systems import make_system
     from mdann.train import AUTO_CANDIDATES, TrainConfig, choose_integrator, loss_scales, make_windows
 
     started = time.perf_counter()
     system = make_system(setting.system, dict(setting.parameters))
     dataset, reused = ensure_dataset(system, _dataset_config(preset), directory)
+    evaluation_floor(dataset, Path(directory) / FLOOR_DIRECTORY)
     record_path = Path(directory) / INTEGRATOR_FILE
     config = TrainConfig(model="clnn", batch=batch)
     candidates = [candidate.describe() for candidate in AUTO_CANDIDATES]
