@@ -65,6 +65,16 @@ def test_evaluation_floor_is_the_exact_dynamics_scored_and_kept(tiny_datasets, t
     assert evaluation_floor(dataset, tmp_path / "floor")["dataset_fingerprint"] == dataset.fingerprint
 
 
+def test_a_tighter_evaluation_solver_lowers_the_floor(tiny_datasets):
+    from mdann.rollout import Integrator
+
+    _, dataset = tiny_datasets["double"]
+    default, _ = evaluate(true_dynamics(dataset.system), dataset)
+    tight, _ = evaluate(true_dynamics(dataset.system), dataset, integrator=Integrator("dopri5", rtol=1e-10, atol=1e-12, max_steps=100_000))
+    assert tight["integrator"] == "dopri5 rtol 1e-10 atol 1e-12" != default["integrator"]
+    assert tight["mse_q"]["mean"] < 1e-3 * default["mse_q"]["mean"]
+
+
 def test_predictions_do_not_depend_on_the_chunking(tiny_datasets):
     """Each state has its own step-size controller, so solving the test states one at a time, in
     padded chunks of two, or all at once (the default chunk exceeds their number) agrees."""

@@ -35,10 +35,11 @@ def _rollouts(model, q0, v0, ts, integrator: Integrator):
     return rollout_batch(model, q0, v0, ts, integrator, shared_steps=False)
 
 
-def predict(model: Any, q0: np.ndarray, v0: np.ndarray, ts: np.ndarray, *, chunk: int = 25):
+def predict(model: Any, q0: np.ndarray, v0: np.ndarray, ts: np.ndarray, *, chunk: int = 25, integrator: Integrator = EVALUATION_INTEGRATOR):
     """Float64 rollouts of ``model`` from each initial state; returns ``(q, v, status)`` where status
-    is 0 (dopri5), 1 (RK4 fallback) or 2 (failed: non-finite). The states are solved ``chunk`` at a
-    time (fewer when there are fewer), the last chunk padded so that one compiled program serves all."""
+    is 0 (``integrator``, by default SPEC's dopri5), 1 (RK4 fallback) or 2 (failed: non-finite). The
+    states are solved ``chunk`` at a time (fewer when there are fewer), the last chunk padded so that
+    one compiled program serves all."""
     require_float64("evaluation")
     chunk = max(1, min(chunk, q0.shape[0]))
     model = cast_floating(model, jnp.float64)
@@ -49,7 +50,7 @@ def predict(model: Any, q0: np.ndarray, v0: np.ndarray, ts: np.ndarray, *, chunk
         pad = chunk - (stop - start)
         q_chunk = np.concatenate([q0[start:stop], np.repeat(q0[stop - 1 : stop], pad, axis=0)])
         v_chunk = np.concatenate([v0[start:stop], np.repeat(v0[stop - 1 : stop], pad, axis=0)])
-        q, v, ok = _rollouts(model, jnp.asarray(q_chunk), jnp.asarray(v_chunk), grid, EVALUATION_INTEGRATOR)
+        q, v, ok = _rollouts(model, jnp.asarray(q_chunk), jnp.asarray(v_chunk), grid, integrator)
         q, v, ok = np.array(q), np.array(v), np.array(ok)
         chunk_status = np.where(ok, 0, 1)
         for index in np.flatnonzero(~ok):
@@ -118,10 +119,13 @@ def score(system: AbstractMechanicalSystem, truth: Trajectories, q_hat: np.ndarr
     return {"metrics": result, "curves": curves}
 
 
-def evaluate(model: Any, dataset: Dataset, *, model_name: str = "model") -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """Roll ``model`` out on the test split of ``dataset`` and score it; returns (metrics, curves)."""
+def evaluate(
+    model: Any, dataset: Dataset, *, model_name: str = "model", integrator: Integrator = EVALUATION_INTEGRATOR
+) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """Roll ``model`` out on the test split of ``dataset`` with ``integrator`` and score it; returns
+    (metrics, curves)."""
     truth = dataset.test
-    q_hat, v_hat, status = predict(model, truth.q[:, 0], truth.v[:, 0], truth.t)
+    q_hat, v_hat, status = predict(model, truth.q[:, 0], truth.v[:, 0], truth.t, integrator=integrator)
     scored = score(dataset.system, truth, q_hat, v_hat)
     scored["curves"]["example_q"] = q_hat[0]
     scored["curves"]["example_v"] = v_hat[0]
@@ -133,7 +137,7 @@ def evaluate(model: Any, dataset: Dataset, *, model_name: str = "model") -> tupl
         "fallback_rollouts": int(np.sum(status == 1)),
         "failed_rollouts": int(np.sum(status == 2)),
         "flagged_trajectories": np.flatnonzero(status > 0).tolist(),
-        "integrator": EVALUATION_INTEGRATOR.describe(),
+        "integrator": integrator.describe(),
     }
     if isinstance(model, ConstrainedLagrangian):
         mass = np.asarray(model.mass())
