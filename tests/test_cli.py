@@ -104,6 +104,11 @@ def test_train_and_evaluate_from_the_command_line(tiny_datasets, tmp_path, capsy
     assert (run_dir / "metrics.json").exists() and (run_dir / "curves.npz").exists()
     code, stdout, _ = run(capsys, "evaluate", str(run_dir), "--data", str(data))
     assert code == 0 and "MSE_q (m²)" in stdout and "first 5 s" in stdout
+    standard = (run_dir / "metrics.json").read_text()
+    code, stdout, _ = run(capsys, "evaluate", str(run_dir), "--data", str(data), "--tight")
+    assert code == 0 and "dopri5 rtol 1e-09 atol 1e-12" in stdout
+    assert json.loads((run_dir / "metrics_tight.json").read_text())["integrator"] == "dopri5 rtol 1e-09 atol 1e-12"
+    assert (run_dir / "metrics.json").read_text() == standard  # SPEC's evaluation is kept beside it
 
 
 @pytest.mark.parametrize(

@@ -158,6 +158,24 @@ def test_unfinished_training_is_resumed_from_its_checkpoint(tmp_path):
     assert results["pending"]["table1"] == {model: "not started" for model in ("mechanics-nn", "clnn", "mdann")}
 
 
+def test_a_preset_with_tight_evaluation_scores_each_run_and_the_floor_twice(tmp_path, monkeypatch):
+    """The paper preset evaluates with SPEC's solver and the tight one; a second sitting redoes neither."""
+    from mdann import reproduce as reproduce_module
+
+    assert preset("paper").tight_evaluation and not preset("quick").tight_evaluation
+    monkeypatch.setitem(reproduce_module.PRESETS, "smoke", dataclasses.replace(preset("smoke"), tight_evaluation=True))
+    results = reproduce(["table1"], "smoke", tmp_path, models=["node"], workers=1, say=lambda line: None)
+    tight = "dopri5 rtol 1e-09 atol 1e-12"
+    entry, floor = results["table1"]["node"], results["evaluation_floor"]["table1"]
+    assert entry["tight"]["integrator"] == tight and np.isfinite(entry["tight"]["mse_q"]["mean"])
+    assert floor["tight"]["integrator"] == tight
+    assert floor["tight"]["mse_q"]["mean"] < floor["mse_q"]["mean"]  # the tight solver's own error is smaller
+    assert f"Evaluated again with {tight}" in (tmp_path / "report.md").read_text()
+    written = (tmp_path / "runs" / "coupled-pendulum" / "node" / "metrics_tight.json").stat().st_mtime_ns
+    reproduce(["table1"], "smoke", tmp_path, models=["node"], workers=1, say=lambda line: None)
+    assert (tmp_path / "runs" / "coupled-pendulum" / "node" / "metrics_tight.json").stat().st_mtime_ns == written
+
+
 def test_training_wall_time_adds_the_sittings(tmp_path):
     """Each sitting's ``seconds`` restart from zero; a damaged line is skipped."""
     history = tmp_path / "history.jsonl"

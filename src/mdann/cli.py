@@ -124,6 +124,10 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("run", metavar="RUN", type=Path, help="run directory (from `mdann train`)")
     evaluate.add_argument("--data", required=True, type=Path, metavar="DIR", help="dataset directory")
     evaluate.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    evaluate.add_argument(
+        "--tight", action="store_true",
+        help="roll out with dopri5 at rtol 1e-9 / atol 1e-12 instead of SPEC's 1e-6 / 1e-9 (written to metrics_tight.json)",
+    )
 
     from mdann.reproduce import EXPERIMENTS, PRESETS
 
@@ -263,9 +267,9 @@ def _number(value: float | None) -> str:
 def command_evaluate(args: argparse.Namespace) -> int:
     from mdann import _io
     from mdann.data import load_dataset
-    from mdann.metrics import evaluate_run
+    from mdann.metrics import EVALUATION_INTEGRATOR, TIGHT_EVALUATION_INTEGRATOR, evaluate_run
 
-    metrics = evaluate_run(args.run, load_dataset(args.data))
+    metrics = evaluate_run(args.run, load_dataset(args.data), integrator=TIGHT_EVALUATION_INTEGRATOR if args.tight else EVALUATION_INTEGRATOR)
     if args.json:
         printable = {k: v for k, v in metrics.items() if k != "per_trajectory"}
         print(_io.json_text(printable))

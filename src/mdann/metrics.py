@@ -25,6 +25,10 @@ from mdann.rollout import Integrator, rollout_batch
 from mdann.simulate import require_float64
 
 EVALUATION_INTEGRATOR = Integrator("dopri5", rtol=1e-6, atol=1e-9, max_steps=100_000)
+# Not in SPEC: on the stiff double pendulum the SPEC solver's own energy drift is as large as a good
+# model's error (the exact dynamics through it: MSE_E 36 J² at m2 = 100), so the paper preset also
+# evaluates with this one (the exact dynamics: 1.3e-5 J²).
+TIGHT_EVALUATION_INTEGRATOR = Integrator("dopri5", rtol=1e-9, atol=1e-12, max_steps=1_000_000)
 FALLBACK_INTEGRATOR = Integrator("rk4", substeps=4)
 SHORT_HORIZON = 5.0
 RELATIVE_ERROR_FLOOR = 1e-7
@@ -166,49 +170,71 @@ def across_seeds(per_seed: list[dict[str, Any]], first_seed: int) -> dict[str, A
 
 METRICS_FILE = "metrics.json"
 CURVES_FILE = "curves.npz"
+TIGHT_METRICS_FILE = "metrics_tight.json"
+TIGHT_CURVES_FILE = "curves_tight.npz"
 
 
-def evaluate_run(run: str | Path, dataset: Dataset) -> dict[str, Any]:
+def output_files(integrator: Integrator) -> tuple[str, str]:
+    """The metrics and curves files of an evaluation with ``integrator`` (SPEC's or the tight one)."""
+    if integrator == EVALUATION_INTEGRATOR:
+        return METRICS_FILE, CURVES_FILE
+    if integrator == TIGHT_EVALUATION_INTEGRATOR:
+        return TIGHT_METRICS_FILE, TIGHT_CURVES_FILE
+    raise ValueError(f"no files for an evaluation with {integrator.describe()}")
+
+
+def evaluate_run(run: str | Path, dataset: Dataset, *, integrator: Integrator = EVALUATION_INTEGRATOR) -> dict[str, Any]:
     """Evaluate the last checkpoint of run directory ``run`` on ``dataset`` (every seed of a
-    ``--seeds`` run) and write ``metrics.json`` and ``curves.npz`` (of the first seed) into it."""
+    ``--seeds`` run) with ``integrator`` and write its metrics and curves (of the first seed) into it:
+    ``metrics.json`` and ``curves.npz`` for SPEC's solver, ``metrics_tight.json`` and
+    ``curves_tight.npz`` for :data:`TIGHT_EVALUATION_INTEGRATOR`."""
     from mdann.train import load_run, unstack_models
 
     run = Path(run)
+    metrics_file, curves_file = output_files(integrator)
     model, header = load_run(run, dataset)
     seeds = header["config"].get("seeds", 1)
-    per_seed = [evaluate(one, dataset, model_name=header["config"]["model"]) for one in unstack_models(model, seeds)]
+    per_seed = [
+        evaluate(one, dataset, model_name=header["config"]["model"], integrator=integrator) for one in unstack_models(model, seeds)
+    ]
     metrics, curves = per_seed[0]
     if seeds > 1:
         metrics = {**metrics, **across_seeds([m for m, _ in per_seed], header["config"]["seed"])}
     metrics["run"] = str(run)
     metrics["trained_steps"] = header["step"]
     metrics["dataset_fingerprint"] = dataset.fingerprint
-    _io.atomic_write_bytes(run / CURVES_FILE, _io.npz_bytes(curves))
-    _io.atomic_write_json(run / METRICS_FILE, metrics)
+    _io.atomic_write_bytes(run / curves_file, _io.npz_bytes(curves))
+    _io.atomic_write_json(run / metrics_file, metrics)
     return metrics
+
+
+def is_current(metrics: dict[str, Any] | None, dataset: Dataset, steps: int | None, integrator: Integrator) -> bool:
+    """Whether ``metrics`` (read back from disk) score this dataset, after ``steps`` training steps
+    (None: an untrained model such as the exact dynamics), with ``integrator``."""
+    return (
+        metrics is not None
+        and metrics.get("dataset_fingerprint") == dataset.fingerprint
+        and metrics.get("integrator") == integrator.describe()
+        and (steps is None or metrics.get("trained_steps") == steps)
+    )
 
 
 FLOOR_DIRECTORY = "evaluation_floor"
 
 
-def evaluation_floor(dataset: Dataset, directory: str | Path) -> dict[str, Any]:
+def evaluation_floor(dataset: Dataset, directory: str | Path, *, integrator: Integrator = EVALUATION_INTEGRATOR) -> dict[str, Any]:
     """The metrics of the *exact* dynamics (true mass matrix and potential through the KKT core)
-    rolled out on the test split exactly as a trained model is: what the evaluation integrator's own
-    error contributes to every table entry, the smallest error the metric can show. Writes
-    ``metrics.json`` and ``curves.npz`` into ``directory``; reused while the dataset and the
-    evaluation integrator are unchanged."""
+    rolled out on the test split exactly as a trained model is, with ``integrator``: what that
+    solver's own error contributes to every table entry. Writes the metrics and curves files of
+    ``integrator`` (:func:`output_files`) into ``directory``; reused while the dataset is unchanged."""
     directory = Path(directory)
-    existing = _io.read_json_or_none(directory / METRICS_FILE)
-    if (
-        existing is not None
-        and existing.get("dataset_fingerprint") == dataset.fingerprint
-        and existing.get("integrator") == EVALUATION_INTEGRATOR.describe()
-        and (directory / CURVES_FILE).exists()
-    ):
+    metrics_file, curves_file = output_files(integrator)
+    existing = _io.read_json_or_none(directory / metrics_file)
+    if is_current(existing, dataset, None, integrator) and (directory / curves_file).exists():
         return existing
-    metrics, curves = evaluate(true_dynamics(dataset.system), dataset, model_name="exact dynamics")
+    metrics, curves = evaluate(true_dynamics(dataset.system), dataset, model_name="exact dynamics", integrator=integrator)
     metrics["dataset_fingerprint"] = dataset.fingerprint
     directory.mkdir(parents=True, exist_ok=True)
-    _io.atomic_write_bytes(directory / CURVES_FILE, _io.npz_bytes(curves))
-    _io.atomic_write_json(directory / METRICS_FILE, metrics)
+    _io.atomic_write_bytes(directory / curves_file, _io.npz_bytes(curves))
+    _io.atomic_write_json(directory / metrics_file, metrics)
     return metrics

@@ -37,6 +37,9 @@ def _entry(out: Path, setting: Setting, model: str) -> dict[str, Any] | None:
             entry[f"{key}_across_seeds"] = metrics[f"{key}_across_seeds"]
     if "mass_ratios" in metrics:
         entry["mass_ratios"] = metrics["mass_ratios"]
+    tight = _tight_entry(run)
+    if tight:
+        entry["tight"] = tight
     summary = _io.read_json_or_none(run / "run.json") or {}
     for key in ("final_loss", "seconds", "seconds_per_step", "integrator", "parameters"):
         if key in summary:
@@ -47,6 +50,17 @@ def _entry(out: Path, setting: Setting, model: str) -> dict[str, Any] | None:
         entry["train_seconds_per_step"] = wall[0] / summary["completed_steps"]
         entry["train_median_seconds_per_step"] = median_step_seconds(run / "history.jsonl")
     return entry
+
+
+TIGHT_KEYS = ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s", "fallback_rollouts", "failed_rollouts", "integrator")
+
+
+def _tight_entry(directory: Path) -> dict[str, Any] | None:
+    """The main errors of the evaluation with the tight solver, when ``directory`` has one."""
+    from mdann.metrics import TIGHT_METRICS_FILE
+
+    metrics = _io.read_json_or_none(directory / TIGHT_METRICS_FILE)
+    return None if metrics is None else {key: metrics[key] for key in TIGHT_KEYS if key in metrics}
 
 
 def _floor_directory(out: Path, setting: Setting) -> Path:
@@ -60,7 +74,11 @@ def _floor_entry(out: Path, setting: Setting) -> dict[str, Any] | None:
     metrics = _io.read_json_or_none(_floor_directory(out, setting) / "metrics.json")
     if metrics is None:
         return None
-    return {key: metrics[key] for key in TABLE_KEYS + SCALAR_KEYS + ("per_trajectory",) if key in metrics}
+    entry = {key: metrics[key] for key in TABLE_KEYS + SCALAR_KEYS + ("per_trajectory",) if key in metrics}
+    tight = _tight_entry(_floor_directory(out, setting))
+    if tight:
+        entry["tight"] = tight
+    return entry
 
 
 def evaluation_floors(out: Path, names: list[str]) -> dict[str, Any]:
@@ -308,6 +326,27 @@ def _ratio(ours: dict[str, float] | None, theirs: dict[str, float] | None) -> st
     return f"{ours['mean'] / theirs['mean']:.2g}×"
 
 
+def _tight_heading(entries: list[dict[str, Any]]) -> str:
+    integrator = next(entry["tight"].get("integrator", "a tighter solver") for entry in entries)
+    return f"Evaluated again with {integrator} (not SPEC's solver; the paper preset only), mean ± std over test trajectories:"
+
+
+def _tight_table(table: dict[str, Any], floor: dict[str, Any]) -> list[str]:
+    """The methods' and the exact dynamics' errors with the tight evaluation solver, where evaluated."""
+    rows = [(figures.LABELS[m], table[m]) for m in MODEL_ORDER if "tight" in table.get(m, {})]
+    if "tight" in floor:
+        rows.append((figures.LABELS[FLOOR], floor))
+    if not rows:
+        return []
+    lines = ["", _tight_heading([entry for _, entry in rows]), "",
+             "| method | MSE_q (m²) | MSE_E (J²) | MSE_q first 5 s | MSE_E first 5 s | RK4 fallbacks / failed |", "|---|---|---|---|---|---|"]
+    for label, entry in rows:
+        tight = entry["tight"]
+        lines.append(f"| {label} | " + " | ".join(_value(tight.get(k)) for k in ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s"))
+                     + f" | {tight.get('fallback_rollouts', 0)} / {tight.get('failed_rollouts', 0)} |")
+    return lines
+
+
 FLOOR_NOTE = (
     "The last row is the exact dynamics (true mass matrix and potential) rolled out by the same evaluation "
     "integrator as the methods: the error the integrator alone leaves. An entry near it measures the evaluation "
@@ -365,6 +404,16 @@ def _experiment_section(
                 lines.append(f"| {mass:g} | " + " | ".join(cells) + f" | {_value(floor.get(f'{mass:g}', {}).get(key))} |")
             lines.append("")
         lines += [FLOOR_NOTE.replace("The last row", "The last column"), ""]
+        tight_entries = [by_mass[f"{mass:g}"] for by_mass in [*table.values(), floor] for mass in masses if "tight" in by_mass.get(f"{mass:g}", {})]
+        if tight_entries:
+            lines += [_tight_heading(tight_entries).replace("mean ± std", "MSE_E (J², 15 s), mean ± std"), ""]
+            lines.append("| m2 | " + " | ".join(figures.LABELS[m] for m in MODEL_ORDER if m in table) + f" | {figures.LABELS[FLOOR]} |")
+            lines.append("|---" * (2 + sum(m in table for m in MODEL_ORDER)) + "|")
+            for mass in masses:
+                cells = [_value(table[m].get(f"{mass:g}", {}).get("tight", {}).get("mse_e")) for m in MODEL_ORDER if m in table]
+                cells.append(_value(floor.get(f"{mass:g}", {}).get("tight", {}).get("mse_e")))
+                lines.append(f"| {mass:g} | " + " | ".join(cells) + " |")
+            lines.append("")
         missing = [f"- {figures.LABELS[m]}, m2 = {pending_summary(waiting[m])}" for m in MODEL_ORDER if m in waiting]
         if missing:
             lines += ["Not yet in these tables:", "", *missing, ""]
@@ -398,6 +447,7 @@ def _experiment_section(
                 f"| {floor.get('fallback_rollouts', 0)} / {floor.get('failed_rollouts', 0)} | |"
             )
             lines += ["", FLOOR_NOTE]
+        lines += _tight_table(table, floor)
         lines.append("")
         if seeds > 1:
             lines += ["Across seeds (mean ± std of the per-seed trajectory means):", "",

@@ -73,6 +73,7 @@ class Preset:
     mast_units: tuple[int, ...] = (5, 10, 15)  # Table 3, exact inverse dynamics
     learned_mast_units: tuple[int, ...] = (5,)  # Table 3, learned control
     control_steps: tuple[int, int] = (300, 2000)  # Adam, then L-BFGS steps of the learned control
+    tight_evaluation: bool = False  # also evaluate with metrics.TIGHT_EVALUATION_INTEGRATOR (not in SPEC)
 
 
 PRESETS = {
@@ -81,7 +82,9 @@ PRESETS = {
         mast_units=(1, 2), learned_mast_units=(), control_steps=(10, 10),  # learned control: tests/test_mast.py
     ),
     "quick": Preset("quick", "the paper's data, 150 optimizer steps (minutes per experiment)", 100, 100, 150, control_steps=(300, 800)),
-    "paper": Preset("paper", "the full SPEC protocol: 100 / 100 trajectories, 8000 steps of 200 windows", 100, 100, 8000),
+    "paper": Preset(
+        "paper", "the full SPEC protocol: 100 / 100 trajectories, 8000 steps of 200 windows", 100, 100, 8000, tight_evaluation=True,
+    ),
 }
 
 
@@ -151,6 +154,7 @@ class TrainingTask:
     batch: int
     seeds: int
     integrator: Integrator
+    tight_evaluation: bool = False
 
     @property
     def label(self) -> str:
@@ -305,7 +309,7 @@ def prepare_setting(setting: Setting, preset: Preset, directory: str, batch: int
     scored (the evaluation floor, for the report), and choose its training integrator once, by the
     integrator floor (the same for every model). All three are stored in the dataset's directory."""
     from mdann.data import ensure_dataset
-    from mdann.metrics import FLOOR_DIRECTORY, evaluation_floor
+    from mdann.metrics import FLOOR_DIRECTORY, TIGHT_EVALUATION_INTEGRATOR, evaluation_floor
     from mdann.systems import make_system
     from mdann.train import AUTO_CANDIDATES, TrainConfig, choose_integrator, loss_scales, make_windows
 
@@ -313,6 +317,8 @@ def prepare_setting(setting: Setting, preset: Preset, directory: str, batch: int
     system = make_system(setting.system, dict(setting.parameters))
     dataset, reused = ensure_dataset(system, _dataset_config(preset), directory)
     evaluation_floor(dataset, Path(directory) / FLOOR_DIRECTORY)
+    if preset.tight_evaluation:
+        evaluation_floor(dataset, Path(directory) / FLOOR_DIRECTORY, integrator=TIGHT_EVALUATION_INTEGRATOR)
     record_path = Path(directory) / INTEGRATOR_FILE
     config = TrainConfig(model="clnn", batch=batch)
     candidates = [candidate.describe() for candidate in AUTO_CANDIDATES]
@@ -368,9 +374,10 @@ def training_config(task: TrainingTask):
 @_worker_task
 def train_and_evaluate(task: TrainingTask) -> dict[str, Any]:
     """Train ``task.model`` (resuming a checkpoint, skipping a finished run), then evaluate it
-    unless ``metrics.json`` already scores this checkpoint."""
+    (with SPEC's solver, and the tight one when the task asks) unless the metrics on disk already
+    score this checkpoint."""
     from mdann.data import load_dataset
-    from mdann.metrics import METRICS_FILE, evaluate_run
+    from mdann.metrics import EVALUATION_INTEGRATOR, TIGHT_EVALUATION_INTEGRATOR, evaluate_run, is_current, output_files
     from mdann.train import train
 
     run = Path(task.run)
@@ -386,13 +393,12 @@ def train_and_evaluate(task: TrainingTask) -> dict[str, Any]:
             trained = True
     finally:
         log.close()
-    metrics_path = run / METRICS_FILE
-    if not trained and metrics_path.exists():
-        metrics = json.loads(metrics_path.read_text())
-        if metrics.get("trained_steps") == task.steps and metrics.get("dataset_fingerprint") == dataset.fingerprint:
-            return {"label": task.label, "evaluated": False, "trained": False}
-    evaluate_run(run, dataset)
-    return {"label": task.label, "evaluated": True, "trained": trained}
+    evaluated = False
+    for integrator in (EVALUATION_INTEGRATOR, TIGHT_EVALUATION_INTEGRATOR) if task.tight_evaluation else (EVALUATION_INTEGRATOR,):
+        if trained or not is_current(_io.read_json_or_none(run / output_files(integrator)[0]), dataset, task.steps, integrator):
+            evaluate_run(run, dataset, integrator=integrator)
+            evaluated = True
+    return {"label": task.label, "evaluated": evaluated, "trained": trained}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -646,6 +652,7 @@ def _run_sitting(
                     batch=chosen.batch,
                     seeds=seeds,
                     integrator=Integrator(**record["integrator"]),
+                    tight_evaluation=chosen.tight_evaluation,
                 )
                 for model in trained_models
             ]
