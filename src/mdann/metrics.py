@@ -28,7 +28,7 @@ EVALUATION_INTEGRATOR = Integrator("dopri5", rtol=1e-6, atol=1e-9, max_steps=100
 # Not in SPEC: on the stiff double pendulum the SPEC solver's own energy drift is as large as a good
 # model's error (the exact dynamics through it: MSE_E 36 J² at m2 = 100), so the paper preset also
 # evaluates with this one (the exact dynamics: 1.3e-5 J²).
-TIGHT_EVALUATION_INTEGRATOR = Integrator("dopri5", rtol=1e-9, atol=1e-12, max_steps=1_000_000)
+TIGHT_EVALUATION_INTEGRATOR = Integrator("dopri5", rtol=1e-9, atol=1e-12, max_steps=400_000)
 FALLBACK_INTEGRATOR = Integrator("rk4", substeps=4)
 SHORT_HORIZON = 5.0
 RELATIVE_ERROR_FLOOR = 1e-7
