@@ -274,3 +274,20 @@ def test_box_statistics_on_a_log_axis_are_those_of_the_log_values():
     assert stats["q3"] == pytest.approx(10 ** np.quantile(np.log10(values), 0.75))
     assert stats["whislo"] == pytest.approx(1e-3) and stats["whishi"] == pytest.approx(10.0)
     assert list(stats["fliers"]) == pytest.approx([1e6])
+
+
+def test_figure_7_gains_a_panel_for_the_tight_evaluation(tmp_path):
+    import struct
+
+    from mdann.figures import stiffness_figure
+
+    rng = np.random.default_rng(0)
+    errors = {"mse_e": rng.lognormal(size=20).tolist(), "mse_q": rng.lognormal(size=20).tolist()}
+
+    def width(path) -> int:  # the PNG header's image width
+        return struct.unpack(">I", path.read_bytes()[16:20])[0]
+
+    stiffness_figure({"mdann": {100.0: errors, 200.0: errors}}, tmp_path / "two.png", title="sweep")
+    tight = {**errors, "mse_e_tight": rng.lognormal(size=20).tolist()}
+    stiffness_figure({"mdann": {100.0: tight, 200.0: errors}}, tmp_path / "three.png", title="sweep")
+    assert width(tmp_path / "three.png") / width(tmp_path / "two.png") == pytest.approx(1.5, rel=0.05)

@@ -135,16 +135,20 @@ def _log_box_statistics(values: np.ndarray) -> dict[str, Any]:
 
 
 def stiffness_figure(per_trajectory: Mapping[str, Mapping[float, Mapping[str, list[float]]]], path: Path, *, title: str) -> None:
-    """Box plots over test trajectories of MSE_E (left) and MSE_q (right), grouped by m2, one box
-    per method; log y-axis, with the quartiles and whiskers of the log values (errors spanning decades
-    are skewed: linear whiskers would always run down to the smallest value and flag only large ones).
-    ``per_trajectory[method][m2] = {"mse_e": [...], "mse_q": [...]}``."""
+    """Box plots over test trajectories of MSE_E (left), MSE_E with the tight evaluation solver (middle,
+    when any method has ``mse_e_tight``) and MSE_q (right), grouped by m2, one box per method; log
+    y-axis, with the quartiles and whiskers of the log values (errors spanning decades are skewed:
+    linear whiskers would always run down to the smallest value and flag only large ones).
+    ``per_trajectory[method][m2] = {"mse_e": [...], "mse_q": [...], "mse_e_tight": [...]}``."""
     plt = _pyplot()
     methods = list(per_trajectory)
     masses = sorted({m for by_mass in per_trajectory.values() for m in by_mass})
-    figure, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    panels = [("mse_e", "MSE_E per test trajectory (J²)"), ("mse_e_tight", "MSE_E, tight solver (J²)"), ("mse_q", "MSE_q per test trajectory (m²)")]
+    panels = [(key, unit) for key, unit in panels if any(key in values for by_mass in per_trajectory.values() for values in by_mass.values())]
+    figure, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4.5), squeeze=False)
+    axes = axes[0]
     width = 0.8 / max(len(methods), 1)
-    for axis, key, unit in ((axes[0], "mse_e", "MSE_E per test trajectory (J²)"), (axes[1], "mse_q", "MSE_q per test trajectory (m²)")):
+    for axis, (key, unit) in zip(axes, panels):
         for index, name in enumerate(methods):
             data, positions = [], []
             for group, mass in enumerate(masses):

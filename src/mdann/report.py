@@ -229,6 +229,18 @@ def _mast_results(out: Path) -> dict[str, Any]:
     return dict(sorted(table.items(), key=lambda item: int(item[0])))
 
 
+def _box_values(directory: Path) -> dict[str, list[float]]:
+    """Per-trajectory ``mse_e`` and ``mse_q`` of an evaluation directory, and ``mse_e_tight`` when it
+    was also evaluated with the tight solver (Figure 7's panels)."""
+    from mdann.metrics import METRICS_FILE, TIGHT_METRICS_FILE
+
+    values = dict((_io.read_json_or_none(directory / METRICS_FILE) or {}).get("per_trajectory", {}))
+    tight = (_io.read_json_or_none(directory / TIGHT_METRICS_FILE) or {}).get("per_trajectory", {})
+    if "mse_e" in tight:
+        values["mse_e_tight"] = tight["mse_e"]
+    return values
+
+
 def collect(out: Path, names: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
     """(results by experiment, per-trajectory data for the figures)."""
     results: dict[str, Any] = {}
@@ -248,12 +260,10 @@ def collect(out: Path, names: list[str]) -> tuple[dict[str, Any], dict[str, Any]
                     if entry is None:
                         continue
                     table.setdefault(model, {})[f"{mass:g}"] = entry
-                    metrics = _io.read_json_or_none(_run_dir(out, setting, model) / "metrics.json") or {}
-                    boxes.setdefault(model, {})[mass] = metrics.get("per_trajectory", {})
+                    boxes.setdefault(model, {})[mass] = _box_values(_run_dir(out, setting, model))
             for setting in experiment.settings:
-                floor = _floor_entry(out, setting)
-                if floor is not None and boxes:
-                    boxes.setdefault(FLOOR, {})[dict(setting.parameters)["m2"]] = floor.get("per_trajectory", {})
+                if boxes and _floor_entry(out, setting) is not None:
+                    boxes.setdefault(FLOOR, {})[dict(setting.parameters)["m2"]] = _box_values(_floor_directory(out, setting))
             results[name] = table
             per_trajectory[name] = boxes
         else:
