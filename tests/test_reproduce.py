@@ -176,6 +176,17 @@ def test_a_preset_with_tight_evaluation_scores_each_run_and_the_floor_twice(tmp_
     assert (tmp_path / "runs" / "coupled-pendulum" / "node" / "metrics_tight.json").stat().st_mtime_ns == written
 
 
+def test_pending_mast_deployments_say_why(tmp_path):
+    chosen = dataclasses.asdict(preset("quick"))
+    (tmp_path / "mast" / "n=5").mkdir(parents=True)
+    (tmp_path / "mast" / "n=5" / "exact.json").write_text(json.dumps({"units": 5, "control": "exact"}))
+    waiting = pending(tmp_path, ["table3"], chosen, ["mast n=5 · learned: the control training diverged"])
+    assert waiting == {"table3": {
+        "5": {"learned": "failed in the last sitting: the control training diverged"},
+        "10": {"exact": "not yet deployed"}, "15": {"exact": "not yet deployed"},
+    }}
+
+
 def test_training_wall_time_adds_the_sittings(tmp_path):
     """Each sitting's ``seconds`` restart from zero; a damaged line is skipped."""
     history = tmp_path / "history.jsonl"
