@@ -158,9 +158,10 @@ def test_unfinished_training_is_resumed_from_its_checkpoint(tmp_path):
     assert results["pending"]["table1"] == {model: "not started" for model in ("mechanics-nn", "clnn", "mdann")}
 
 
-def test_a_preset_with_tight_evaluation_scores_each_run_and_the_floor_twice(tmp_path, monkeypatch):
+def test_a_preset_with_tight_evaluation_scores_each_run_and_the_floor_twice(tmp_path, monkeypatch, capsys):
     """The paper preset evaluates with SPEC's solver and the tight one; a second sitting redoes neither."""
     from mdann import reproduce as reproduce_module
+    from mdann.cli import _print_results
 
     assert preset("paper").tight_evaluation and not preset("quick").tight_evaluation
     monkeypatch.setitem(reproduce_module.PRESETS, "smoke", dataclasses.replace(preset("smoke"), tight_evaluation=True))
@@ -171,6 +172,11 @@ def test_a_preset_with_tight_evaluation_scores_each_run_and_the_floor_twice(tmp_
     assert floor["tight"]["integrator"] == tight
     assert floor["tight"]["mse_q"]["mean"] < floor["mse_q"]["mean"]  # the tight solver's own error is smaller
     assert f"Evaluated again with {tight}" in (tmp_path / "report.md").read_text()
+    capsys.readouterr()
+    _print_results(results, ["table1"])
+    header, node, floor_row = [line for line in capsys.readouterr().out.splitlines() if line.startswith(("method", "NODE", "exact"))]
+    assert header.endswith("MSE_E tight solver") and node.endswith(f"{entry['tight']['mse_e']['mean']:.2e} ± {entry['tight']['mse_e']['std']:.1e}")
+    assert floor_row.endswith(f"{floor['tight']['mse_e']['mean']:.2e} ± {floor['tight']['mse_e']['std']:.1e}")
     written = (tmp_path / "runs" / "coupled-pendulum" / "node" / "metrics_tight.json").stat().st_mtime_ns
     reproduce(["table1"], "smoke", tmp_path, models=["node"], workers=1, say=lambda line: None)
     assert (tmp_path / "runs" / "coupled-pendulum" / "node" / "metrics_tight.json").stat().st_mtime_ns == written

@@ -325,7 +325,9 @@ def _print_results(results: dict[str, Any], names: list[str]) -> None:
                 if model in waiting:
                     print(f"  {LABELS[model]}, m2 = {pending_summary(waiting[model])}")
             continue
-        print(f"{'method':<13}{'MSE_q ours':>22}{'MSE_q paper':>22}{'MSE_E ours':>22}{'MSE_E paper':>22}")
+        tight = any("tight" in entry for entry in [*table.values(), floor])  # the paper preset's second evaluation
+        print(f"{'method':<13}{'MSE_q ours':>22}{'MSE_q paper':>22}{'MSE_E ours':>22}{'MSE_E paper':>22}"
+              + (f"{'MSE_E tight solver':>22}" if tight else ""))
         for model in MODEL_ORDER:
             entry = table.get(model)
             if entry is None:
@@ -335,9 +337,11 @@ def _print_results(results: dict[str, Any], names: list[str]) -> None:
             print(
                 f"{LABELS[model]:<13}{cell(entry.get('mse_q')):>22}{cell(reported.get('mse_q')):>22}"
                 f"{cell(entry.get('mse_e')):>22}{cell(reported.get('mse_e')):>22}"
+                + (f"{cell(entry.get('tight', {}).get('mse_e')):>22}" if tight else "")
             )
         if floor:  # the exact dynamics through the same evaluation solver: what the solver alone leaves
-            print(f"{'exact (floor)':<13}{cell(floor.get('mse_q')):>22}{'':>22}{cell(floor.get('mse_e')):>22}")
+            print(f"{'exact (floor)':<13}{cell(floor.get('mse_q')):>22}{'':>22}{cell(floor.get('mse_e')):>22}{'':>22}"
+                  + (f"{cell(floor.get('tight', {}).get('mse_e')):>22}" if tight else ""))
 
 
 def _report_command(command: str | None) -> str | None:
