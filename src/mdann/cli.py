@@ -340,8 +340,8 @@ def _print_results(results: dict[str, Any], names: list[str]) -> None:
                 + (f"{cell(entry.get('tight', {}).get('mse_e')):>22}" if tight else "")
             )
         if floor:  # the exact dynamics through the same evaluation solver: what the solver alone leaves
-            print(f"{'exact (floor)':<13}{cell(floor.get('mse_q')):>22}{'':>22}{cell(floor.get('mse_e')):>22}{'':>22}"
-                  + (f"{cell(floor.get('tight', {}).get('mse_e')):>22}" if tight else ""))
+            print(f"{'exact (floor)':<13}{cell(floor.get('mse_q')):>22}{'':>22}{cell(floor.get('mse_e')):>22}"
+                  + (f"{'':>22}{cell(floor.get('tight', {}).get('mse_e')):>22}" if tight else ""))
 
 
 def _report_command(command: str | None) -> str | None:
