@@ -13,7 +13,7 @@ as before for the same spring extension, but the 100 kg bob feels r times the sp
 for several r, beside the same window loss of trained runs of the reproduction (their learned ratio
 m_light / m_heavy is printed by `mdann evaluate`; the true one is 0.01, i.e. r = 1).
 
-    python benchmarks/mass_ratio.py results/paper clnn mdann
+    python benchmarks/mass_ratio.py results/paper clnn mdann [--window 25]
 
 Prints one table (no file is written: this backs the discussion in results/paper/notes.md).
 """
@@ -28,7 +28,7 @@ import numpy as np
 
 from mdann import runtime
 from mdann.data import load_dataset
-from mdann.metrics import SHORT_HORIZON, predict
+from mdann.metrics import evaluate
 from mdann.models import ConstrainedLagrangian, true_dynamics
 from mdann.models.base import cast_floating
 from mdann.rollout import Integrator
@@ -56,12 +56,8 @@ def mean_window_loss(model, dataset, integrator: Integrator, window: int, *, chu
 
 def test_errors(model, dataset) -> tuple[float, float, float]:
     """(MSE_q, MSE_E, MSE_E over the first 5 s), means over the test trajectories, as `mdann evaluate`."""
-    system, test = dataset.system, dataset.test
-    q_hat, v_hat, _ = predict(model, test.q[:, 0], test.v[:, 0], test.t)
-    short = int(round(SHORT_HORIZON / float(test.t[1] - test.t[0]))) + 1
-    energy_error = np.asarray(system.energy(jnp.asarray(q_hat), jnp.asarray(v_hat)) - system.energy(jnp.asarray(test.q), jnp.asarray(test.v)))
-    mse_q = np.mean((q_hat[:, 1:] - test.q[:, 1:]) ** 2)
-    return float(mse_q), float(np.mean(energy_error[:, 1:] ** 2)), float(np.mean(energy_error[:, 1:short] ** 2))
+    metrics, _ = evaluate(model, dataset)
+    return metrics["mse_q"]["mean"], metrics["mse_e"]["mean"], metrics["mse_e_5s"]["mean"]
 
 
 def main() -> None:
