@@ -127,6 +127,25 @@ def test_resume_is_bit_identical_to_an_uninterrupted_run(tiny_datasets, tmp_path
     np.testing.assert_array_equal(np.asarray(loaded.mass()), np.asarray(resumed.model.mass()))
 
 
+def test_a_warm_start_continues_from_the_initial_run(tiny_datasets, tmp_path):
+    """--init: one step at a tiny learning rate leaves every parameter within that rate (Adam's step
+    bound) of the initial run's trained model, while a fresh initialization is far from it; a run of
+    another shape is refused."""
+    _, dataset = tiny_datasets["coupled"]
+    base = TrainConfig(model="clnn", options={"width": 16}, steps=30, batch=8, integrator="rk4", log_every=10)
+    first = train(dataset, base, tmp_path / "first", report=lambda _: None, progress=False)
+    warm = train(dataset, TrainConfig(**{**base.to_json(), "steps": 1, "lr": 1e-7, "window": 3, "init": str(tmp_path / "first")}),
+                 tmp_path / "warm", report=lambda _: None, progress=False)
+    arrays = lambda model: jax.tree_util.tree_leaves(eqx.filter(model, eqx.is_array))  # noqa: E731
+    for trained, continued in zip(arrays(first.model), arrays(warm.model)):
+        np.testing.assert_allclose(np.asarray(continued), np.asarray(trained), rtol=0, atol=2e-7)
+    fresh = build_model(base, dataset)
+    assert max(float(np.max(np.abs(np.asarray(a) - np.asarray(b)))) for a, b in zip(arrays(fresh), arrays(first.model))) > 1e-3
+    with pytest.raises(mdann.MdannError, match="holds a clnn run with options"):
+        train(dataset, TrainConfig(**{**base.to_json(), "options": {"width": 8}, "init": str(tmp_path / "first")}),
+              tmp_path / "other", report=lambda _: None, progress=False)
+
+
 def test_run_directory_misuse_is_refused(tiny_datasets, tmp_path):
     path, dataset = tiny_datasets["double"]
     config = TrainConfig(model="node", options={"width": 8}, steps=2, batch=4, integrator="rk4", log_every=1)

@@ -105,6 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--optimizer", choices=["adamw", "adam"], default="adamw")
     train.add_argument("--clip", type=float, default=1.0, help="gradient global-norm clip, 0 for none (default 1)")
     train.add_argument("--window", type=_positive_int, default=5, help="samples per training window (default 5)")
+    train.add_argument("--init", metavar="RUN", help="start from RUN's trained model (same method and options), with a fresh optimizer")
     train.add_argument("--loss-scale", choices=["std", "none"], default="std", help="divide q and v by their std (default) or not")
     train.add_argument("--dtype", choices=["float32", "float64"], default="float32")
     train.add_argument("--integrator", choices=["auto", "rk4", "dopri5"], default="auto", help="training integrator (default: by floor)")

@@ -29,7 +29,7 @@ from jaxtyping import Array
 from mdann import _io
 from mdann.data import Dataset
 from mdann.errors import ConfigurationError, MdannError
-from mdann.models import AbstractDynamicsModel, make_model, parameter_count, trainable_mask, true_dynamics
+from mdann.models import AbstractDynamicsModel, cast_floating, make_model, parameter_count, trainable_mask, true_dynamics
 from mdann.rollout import Integrator, rollout_batch, step_counts
 
 CHECKPOINT = "checkpoint.eqx"
@@ -65,6 +65,10 @@ class TrainConfig:
     substeps, then dopri5 at rtol 1e-4, 1e-5, 1e-6, cheapest first) and takes the first whose mean
     floor is at most ``floor_target`` and whose worst window is at most ``1000 × floor_target``.
     ``rtol``/``atol`` set the tolerances of ``integrator="dopri5"`` (default 1e-6 / 1e-8).
+
+    ``init`` names a run directory whose trained model (the same method, options and seeds) starts
+    this training instead of a fresh initialization, with a fresh optimizer and schedule: a warm
+    start, e.g. to continue a model with longer windows or another learning rate.
     """
 
     model: str
@@ -87,6 +91,7 @@ class TrainConfig:
     seeds: int = 1
     checkpoint_every: int = 500
     log_every: int = 10
+    init: str | None = None
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch", "window", "substeps", "seeds", "checkpoint_every", "log_every"):
@@ -114,6 +119,8 @@ class TrainConfig:
                 raise ConfigurationError(f"{name.replace('_', '-')} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigurationError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if self.init is not None and not isinstance(self.init, str):
+            raise ConfigurationError(f"init must name a run directory, got {self.init!r}")
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -545,6 +552,8 @@ def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: b
     windows = make_windows(dataset.train.q, dataset.train.v, dataset.train.t, config.window)
     scales = loss_scales(dataset.train.q, dataset.train.v, config.loss_scale)
     model = build_model(config, dataset)
+    if config.init is not None and not resume:
+        model = _initial_model(config, dataset, model)
     params, static = eqx.partition(model, trainable_mask(model))
     optimizer = build_optimizer(config)
     opt_state = init_optimizer_state(optimizer, params, config.seeds)
@@ -658,6 +667,21 @@ def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: b
     }
     _io.atomic_write_json(out / SUMMARY, summary)
     return TrainResult(model=model, summary=summary)
+
+
+def _initial_model(config: TrainConfig, dataset: Dataset, template: AbstractDynamicsModel) -> AbstractDynamicsModel:
+    """The trained model of run ``config.init``, which must have the structure ``config`` builds."""
+    initial, header = load_run(config.init, dataset)
+    leaves, template_leaves = jax.tree_util.tree_leaves(initial), jax.tree_util.tree_leaves(template)
+    if jax.tree_util.tree_structure(initial) != jax.tree_util.tree_structure(template) or any(
+        np.shape(leaf) != np.shape(other) for leaf, other in zip(leaves, template_leaves)
+    ):
+        raise MdannError(
+            f"--init {config.init} holds a {header['config']['model']} run with options {header['config']['options']} and "
+            f"{header['config'].get('seeds', 1)} seed(s); this {config.model} training has options {config.options} and "
+            f"{config.seeds} seed(s)"
+        )
+    return cast_floating(initial, DTYPES[config.dtype])
 
 
 def load_run(run: str | Path, dataset: Dataset) -> tuple[AbstractDynamicsModel, dict[str, Any]]:
