@@ -74,7 +74,7 @@ def _floor_entry(out: Path, setting: Setting) -> dict[str, Any] | None:
     metrics = _io.read_json_or_none(_floor_directory(out, setting) / "metrics.json")
     if metrics is None:
         return None
-    entry = {key: metrics[key] for key in TABLE_KEYS + SCALAR_KEYS + ("per_trajectory",) if key in metrics}
+    entry = {key: metrics[key] for key in TABLE_KEYS + SCALAR_KEYS if key in metrics}
     tight = _tight_entry(_floor_directory(out, setting))
     if tight:
         entry["tight"] = tight
@@ -92,7 +92,6 @@ def evaluation_floors(out: Path, names: list[str]) -> dict[str, Any]:
             entry = _floor_entry(out, setting)
             if entry is None:
                 continue
-            entry = {key: value for key, value in entry.items() if key != "per_trajectory"}
             if name == "stiffness":
                 floors.setdefault(name, {})[f"{dict(setting.parameters)['m2']:g}"] = entry
             else:
