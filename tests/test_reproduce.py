@@ -153,6 +153,8 @@ def test_unfinished_training_is_resumed_from_its_checkpoint(tmp_path):
     steps = [json.loads(line)["step"] for line in (run / "history.jsonl").read_text().splitlines()]
     assert steps == list(range(10, chosen.steps + 1, 10))  # continued, not restarted
     assert training_wall_time(run / "history.jsonl")[1] == 2  # two sittings
+    marks = [json.loads(line).get("sitting_start", False) for line in (run / "history.jsonl").read_text().splitlines()]
+    assert marks == [step in (10, half + 10) for step in steps]  # each sitting's first record
     results = json.loads((tmp_path / "results.json").read_text())
     assert list(results["table1"]) == ["node"]
     assert results["pending"]["table1"] == {model: "not started" for model in ("mechanics-nn", "clnn", "mdann")}
@@ -201,6 +203,17 @@ def test_training_wall_time_adds_the_sittings(tmp_path):
     assert training_wall_time(history) == (35.0, 2)
     assert training_wall_time(tmp_path / "missing.jsonl") is None
     assert median_step_seconds(history) == 1.0  # 10 s per 10 steps in each sitting; the resume is no interval
+
+
+def test_a_marked_sitting_start_counts_even_when_seconds_do_not_decrease(tmp_path):
+    """A resumed sitting on a crowded machine can take longer to its first record than the whole
+    sitting before it; the record's mark, not a decrease, says where it began."""
+    history = tmp_path / "history.jsonl"
+    records = [{"step": 10, "seconds": 1.0, "sitting_start": True}, {"step": 20, "seconds": 2.0},
+               {"step": 30, "seconds": 25.0, "sitting_start": True}, {"step": 40, "seconds": 26.0}]
+    history.write_text("".join(json.dumps(r) + "\n" for r in records))
+    assert training_wall_time(history) == (28.0, 2)
+    assert median_step_seconds(history) == pytest.approx(0.1)  # the resume (2 s -> 25 s) is no interval
 
 
 def test_median_step_time_ignores_a_pause(tmp_path):
@@ -308,3 +321,60 @@ def test_figure_7_gains_a_panel_for_the_tight_evaluation(tmp_path):
     tight = {**errors, "mse_e_tight": rng.lognormal(size=20).tolist()}
     stiffness_figure({"mdann": {100.0: tight, 200.0: errors}}, tmp_path / "three.png", title="sweep")
     assert width(tmp_path / "three.png") / width(tmp_path / "two.png") == pytest.approx(1.5, rel=0.05)
+
+
+def _carry(out: Path, setting_key: str, entries: dict, source: str = "results.json of an earlier machine") -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "carried.json").write_text(json.dumps({"source": source, "cells": {setting_key: entries}}))
+
+
+def test_a_carried_cell_is_reported_from_its_record_and_not_trained(smoke_table2, tmp_path, capsys):
+    """A finished run whose directory was lost, kept in carried.json: the sitting trains the other
+    methods only, the report takes the carried entry (marked †) and keeps the figures on disk."""
+    source, _ = smoke_table2
+    recorded = json.loads((source / "results.json").read_text())["table2"]
+    carried_entry = {key: value for key, value in recorded["node"].items() if key != "paper"}
+    (setting,) = EXPERIMENTS["table2"].settings
+    out = tmp_path / "out"
+    _carry(out, setting.key, {"node": carried_entry, "clnn": {**recorded["clnn"], "mse_q": {"mean": 1.0, "std": 0.0}}})
+    (out / "figures").mkdir()
+    drawn = (source / "figures" / "table2_trajectories.png").read_bytes()
+    (out / "figures" / "table2_trajectories.png").write_bytes(drawn)
+    (out / "runs" / setting.key / "clnn").mkdir(parents=True)  # clnn's training was started again: its run wins
+    lines: list[str] = []
+    results = reproduce(["table2"], "smoke", out, models=["node", "clnn"], workers=1, say=lines.append)
+    assert f"  {setting.key}: kept from {out / 'carried.json'}, not trained: node" in lines
+    assert not (out / "runs" / setting.key / "node").exists()
+    assert results["table2"]["node"] == {**carried_entry, "carried": True, "paper": recorded["node"]["paper"]}
+    assert "carried" not in results["table2"]["clnn"] and results["table2"]["clnn"]["mse_q"]["mean"] != 1.0
+    assert results["carried_from"] == "results.json of an earlier machine"
+    assert results["pending"]["table2"] == {"mechanics-nn": "not started", "mdann": "not started"}
+    report = (out / "report.md").read_text()
+    assert "| NODE † |" in report and "| CLNN |" in report
+    assert "† Carried (carried.json) from results.json of an earlier machine" in report
+    assert (out / "figures" / "table2_trajectories.png").read_bytes() == drawn  # not redrawn without NODE's curves
+    assert "figures/table2_trajectories.png" in report and "figures/table2_accumulated_error.png" not in report
+
+
+def test_a_carried_record_that_is_not_one_is_refused(tmp_path, capsys):
+    (tmp_path / "carried.json").write_text(json.dumps({"cells": {"coupled-pendulum": {"node": {"mse_q": 1.0}}}}))
+    assert main(["reproduce", "table1", "--preset", "smoke", "--out", str(tmp_path)]) == 2
+    error = capsys.readouterr().err.strip()
+    assert "carried.json is not a record of carried results" in error and "\n" not in error
+    assert not (tmp_path / "reproduce.json").exists()  # refused before any sitting
+
+
+def test_the_stiffness_box_plot_marks_a_carried_mean(tmp_path, monkeypatch):
+    """A cell known by its mean only is drawn as one diamond at that mean, beside the boxes."""
+    from mdann import figures
+
+    captured = []
+    monkeypatch.setattr(figures, "_save", lambda figure, path: captured.append(figure))
+    values = {"mse_e": [1.0, 2.0, 4.0, 8.0], "mse_q": [0.1, 0.2, 0.3, 0.4]}
+    figures.stiffness_figure({"clnn": {100.0: values, 200.0: {"means": {"mse_e": 123.0, "mse_q": 0.5}}}}, tmp_path / "f.png", title="t")
+    (figure,) = captured
+    energy, position = figure.axes
+    (diamond,) = [c for c in energy.collections if len(c.get_offsets())]
+    assert np.allclose(diamond.get_offsets(), [[1.0, 123.0]])  # at m2 = 200 (second group), at the mean
+    assert "mean only (values not kept)" in [text.get_text() for text in energy.get_legend().get_texts()]
+    assert np.allclose([c for c in position.collections if len(c.get_offsets())][0].get_offsets(), [[1.0, 0.5]])

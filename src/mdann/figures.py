@@ -139,33 +139,50 @@ def stiffness_figure(per_trajectory: Mapping[str, Mapping[float, Mapping[str, li
     when any method has ``mse_e_tight``) and MSE_q (right), grouped by m2, one box per method; log
     y-axis, with the quartiles and whiskers of the log values (errors spanning decades are skewed:
     linear whiskers would always run down to the smallest value and flag only large ones).
-    ``per_trajectory[method][m2] = {"mse_e": [...], "mse_q": [...], "mse_e_tight": [...]}``."""
+    ``per_trajectory[method][m2] = {"mse_e": [...], "mse_q": [...], "mse_e_tight": [...]}``; a cell
+    known only by its means (``{"means": {"mse_e": ..., ...}}``, a carried result) is a diamond at its mean."""
     plt = _pyplot()
     methods = list(per_trajectory)
     masses = sorted({m for by_mass in per_trajectory.values() for m in by_mass})
     panels = [("mse_e", "MSE_E per test trajectory (J²)"), ("mse_e_tight", "MSE_E, tight solver (J²)"), ("mse_q", "MSE_q per test trajectory (m²)")]
-    panels = [(key, unit) for key, unit in panels if any(key in values for by_mass in per_trajectory.values() for values in by_mass.values())]
+    panels = [
+        (key, unit) for key, unit in panels
+        if any(key in values or key in values.get("means", {}) for by_mass in per_trajectory.values() for values in by_mass.values())
+    ]
     figure, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4.5), squeeze=False)
     axes = axes[0]
     width = 0.8 / max(len(methods), 1)
     for axis, (key, unit) in zip(axes, panels):
+        means_shown = False
         for index, name in enumerate(methods):
-            data, positions = [], []
+            data, positions, means = [], [], []
             for group, mass in enumerate(masses):
-                values = np.asarray(per_trajectory[name].get(mass, {}).get(key, []), dtype=float)
+                position = group + (index - (len(methods) - 1) / 2) * width
+                cell = per_trajectory[name].get(mass, {})
+                values = np.asarray(cell.get(key, []), dtype=float)
                 values = values[np.isfinite(values) & (values > 0)]
                 if values.size:
                     data.append(values)
-                    positions.append(group + (index - (len(methods) - 1) / 2) * width)
+                    positions.append(position)
+                elif np.isfinite(mean := cell.get("means", {}).get(key, np.nan)) and mean > 0:
+                    means.append((position, mean))
+            color = COLORS.get(name, "tab:purple")
+            if means:
+                axis.scatter(*zip(*means), marker="D", s=30, color=color, edgecolors="black", linewidths=0.6, zorder=3)
+                means_shown = True
+            if not data and not means:
+                continue
+            axis.plot([], [], color=color, lw=6, alpha=0.6, label=LABELS.get(name, name))
             if not data:
                 continue
             boxes = axis.bxp([_log_box_statistics(values) for values in data], positions=positions, widths=0.9 * width,
                              patch_artist=True, showfliers=True, flierprops={"markersize": 2, "alpha": 0.5},
                              medianprops={"color": "black"})
             for patch in boxes["boxes"]:
-                patch.set_facecolor(COLORS.get(name, "tab:purple"))
+                patch.set_facecolor(color)
                 patch.set_alpha(0.6)
-            axis.plot([], [], color=COLORS.get(name, "tab:purple"), lw=6, alpha=0.6, label=LABELS.get(name, name))
+        if means_shown:
+            axis.scatter([], [], marker="D", s=30, color="white", edgecolors="black", linewidths=0.6, label="mean only (values not kept)")
         axis.set_xticks(range(len(masses)), [f"{m:g}" for m in masses])
         axis.set_xlabel("m2 (kg)")
         axis.set_ylabel(unit)

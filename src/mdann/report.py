@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from mdann import _io, figures, paper
+from mdann.errors import MdannError
 from mdann.reproduce import EXPERIMENTS, MODEL_ORDER, Setting
 
 TABLE_KEYS = ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s", "mse_v", "mse_state", "mse_q_body_summed")
@@ -18,19 +19,49 @@ SCALAR_KEYS = (
     "relative_error_geomean_100_steps", "energy_relative_error_geomean", "trained_steps", "n_trajectories",
 )
 NOTES_FILE = "notes.md"
+CARRIED_FILE = "carried.json"
 FLOOR = "exact"  # the exact dynamics' entry among the methods of a figure
+CARRIED_MARK = " †"
 
 
 def _run_dir(out: Path, setting: Setting, model: str) -> Path:
     return out / "runs" / setting.key / model
 
 
-def _entry(out: Path, setting: Setting, model: str) -> dict[str, Any] | None:
-    """The results entry of one run (None when it has no metrics yet)."""
+def read_carried(out: Path) -> dict[str, Any]:
+    """``out/carried.json``: ``{"source": "<where the entries come from>", "cells": {"<setting key>":
+    {"<model>": entry}}}``, the results entries of finished runs whose directories were lost (a
+    machine that went away) kept as their summaries, so that a reproduction neither retrains nor
+    drops them. Empty cells without the file; a file that is not such a record is an error."""
+    path = out / CARRIED_FILE
+    if not path.exists():
+        return {"source": None, "cells": {}}
+    record = _io.read_json_or_none(path)
+    cells = record.get("cells") if isinstance(record, dict) else None
+    valid = isinstance(cells, dict) and all(
+        isinstance(models, dict) and all(isinstance(entry, dict) and isinstance(entry.get("mse_q"), dict) for entry in models.values())
+        for models in cells.values()
+    )
+    if not valid or not isinstance(record.get("source"), str):
+        raise MdannError(
+            f"{path} is not a record of carried results ({{\"source\": \"...\", \"cells\": {{setting: {{model: entry}}}}}}); "
+            "fix or remove it (its cells are then trained again)"
+        )
+    return record
+
+
+def carried_entry(carried: dict[str, Any], setting: Setting, model: str) -> dict[str, Any] | None:
+    """The carried entry of one cell, marked ``"carried": True`` (None when it has none)."""
+    entry = carried["cells"].get(setting.key, {}).get(model)
+    return None if entry is None else {**entry, "carried": True}
+
+
+def _entry(out: Path, setting: Setting, model: str, carried: dict[str, Any] | None = None) -> dict[str, Any] | None:
+    """The results entry of one run: from its metrics, else carried (None when it has neither)."""
     run = _run_dir(out, setting, model)
     metrics = _io.read_json_or_none(run / "metrics.json")
     if metrics is None:
-        return None
+        return None if carried is None else carried_entry(carried, setting, model)
     entry: dict[str, Any] = {key: metrics[key] for key in TABLE_KEYS + SCALAR_KEYS if key in metrics}
     for key in ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s"):
         if f"{key}_across_seeds" in metrics:
@@ -99,36 +130,39 @@ def evaluation_floors(out: Path, names: list[str]) -> dict[str, Any]:
     return floors
 
 
-def _history_records(history: Path) -> list[tuple[int, float]] | None:
-    """``(step, seconds)`` of each readable record of ``history.jsonl`` (None without a file)."""
+def _history_records(history: Path) -> list[tuple[int, float, bool]] | None:
+    """``(step, seconds, starts a sitting)`` of each readable record of ``history.jsonl`` (None
+    without a file). A sitting starts at a record marked ``sitting_start`` or, in a history written
+    before records were marked, where ``seconds`` decrease (each sitting counts from its own start)."""
     try:
         lines = history.read_text().splitlines()
     except OSError:
         return None
-    records = []
+    records: list[tuple[int, float, bool]] = []
     for line in lines:
         try:
             record = json.loads(line)
-            records.append((int(record["step"]), float(record["seconds"])))
+            step, seconds = int(record["step"]), float(record["seconds"])
         except (ValueError, KeyError, TypeError):
             continue
+        starts = not records or bool(record.get("sitting_start")) or seconds < records[-1][1]
+        records.append((step, seconds, starts))
     return records
 
 
 def training_wall_time(history: Path) -> tuple[float, int] | None:
-    """Wall seconds of a training over all its sittings, and their number, from ``history.jsonl``:
-    each record's ``seconds`` counts from the start of its sitting, so a decrease marks a resumed
-    run. (``run.json`` describes only the last sitting.) None when there is no readable history."""
+    """Wall seconds of a training over all its sittings, and their number, from ``history.jsonl``
+    (``run.json`` describes only the last sitting). None when there is no readable history."""
     records = _history_records(history)
     if not records:
         return None
-    total, sittings, last = 0.0, 0, None
-    for _, seconds in records:
-        if last is None or seconds < last:
-            total += last or 0.0
+    total, sittings = 0.0, 0
+    for index, (_, seconds, starts) in enumerate(records):
+        if starts:
             sittings += 1
-        last = seconds
-    return total + last, sittings
+        if index + 1 == len(records) or records[index + 1][2]:
+            total += seconds  # the last record of a sitting
+    return total, sittings
 
 
 def median_step_seconds(history: Path) -> float | None:
@@ -138,8 +172,8 @@ def median_step_seconds(history: Path) -> float | None:
     records = _history_records(history) or []
     rates = [
         (seconds - previous_seconds) / (step - previous_step)
-        for (previous_step, previous_seconds), (step, seconds) in zip(records, records[1:])
-        if step > previous_step and seconds >= previous_seconds
+        for (previous_step, previous_seconds, _), (step, seconds, starts) in zip(records, records[1:])
+        if not starts and step > previous_step
     ]
     return float(np.median(rates)) if rates else None
 
@@ -165,7 +199,7 @@ def run_status(out: Path, setting: Setting, model: str, steps: int, failures: li
     return "trained, not yet evaluated" if step >= steps else f"unfinished: step {step} of {steps}"
 
 
-def pending(out: Path, names: list[str], preset: dict[str, Any], failures: list[str]) -> dict[str, Any]:
+def pending(out: Path, names: list[str], preset: dict[str, Any], failures: list[str], carried: dict[str, Any] | None = None) -> dict[str, Any]:
     """The status of every cell that has no result yet, shaped like the results: ``{"<experiment>":
     {"<method>": status}}``; ``{"stiffness": {"<method>": {"<m2>": status}}}``; ``{"table3": {"<n>":
     {"<control>": status}}}``. Empty once the reproduction is complete."""
@@ -181,6 +215,8 @@ def pending(out: Path, names: list[str], preset: dict[str, Any], failures: list[
         for setting in EXPERIMENTS[name].settings:
             for model in MODEL_ORDER:
                 if _io.read_json_or_none(_run_dir(out, setting, model) / "metrics.json") is not None:
+                    continue
+                if carried is not None and carried_entry(carried, setting, model) is not None:
                     continue
                 status = run_status(out, setting, model, preset["steps"], failures)
                 if name == "stiffness":
@@ -240,7 +276,15 @@ def _box_values(directory: Path) -> dict[str, list[float]]:
     return values
 
 
-def collect(out: Path, names: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
+def _carried_means(entry: dict[str, Any]) -> dict[str, dict[str, float]]:
+    """The box-plot data of a carried cell: its means only (its per-trajectory values were not kept)."""
+    means = {key: entry[key]["mean"] for key in ("mse_e", "mse_q") if key in entry}
+    if "mse_e" in entry.get("tight", {}):
+        means["mse_e_tight"] = entry["tight"]["mse_e"]["mean"]
+    return {"means": means}
+
+
+def collect(out: Path, names: list[str], carried: dict[str, Any] | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
     """(results by experiment, per-trajectory data for the figures)."""
     results: dict[str, Any] = {}
     per_trajectory: dict[str, Any] = {}
@@ -255,11 +299,11 @@ def collect(out: Path, names: list[str]) -> tuple[dict[str, Any], dict[str, Any]
             for model in MODEL_ORDER:
                 for setting in experiment.settings:
                     mass = dict(setting.parameters)["m2"]
-                    entry = _entry(out, setting, model)
+                    entry = _entry(out, setting, model, carried)
                     if entry is None:
                         continue
                     table.setdefault(model, {})[f"{mass:g}"] = entry
-                    boxes.setdefault(model, {})[mass] = _box_values(_run_dir(out, setting, model))
+                    boxes.setdefault(model, {})[mass] = _carried_means(entry) if entry.get("carried") else _box_values(_run_dir(out, setting, model))
             for setting in experiment.settings:
                 if boxes and _floor_entry(out, setting) is not None:
                     boxes.setdefault(FLOOR, {})[dict(setting.parameters)["m2"]] = _box_values(_floor_directory(out, setting))
@@ -269,7 +313,7 @@ def collect(out: Path, names: list[str]) -> tuple[dict[str, Any], dict[str, Any]
             (setting,) = experiment.settings
             table = {}
             for model in MODEL_ORDER:
-                entry = _entry(out, setting, model)
+                entry = _entry(out, setting, model, carried)
                 if entry is None:
                     continue
                 reported = _paper_entry(name, model)
@@ -280,7 +324,10 @@ def collect(out: Path, names: list[str]) -> tuple[dict[str, Any], dict[str, Any]
     return results, per_trajectory
 
 
-def _figures(out: Path, names: list[str], per_trajectory: dict[str, Any]) -> dict[str, list[str]]:
+def _figures(out: Path, names: list[str], per_trajectory: dict[str, Any], tables: dict[str, Any]) -> dict[str, list[str]]:
+    """Draw each experiment's figures from its runs' files. A table whose methods include a carried
+    one keeps the figures already on disk (drawn when that run's curves existed) rather than
+    redrawing them without it."""
     from mdann.data import load_dataset
 
     written: dict[str, list[str]] = {}
@@ -296,6 +343,8 @@ def _figures(out: Path, names: list[str], per_trajectory: dict[str, Any]) -> dic
                 path = directory / "stiffness_boxplot.png"
                 figures.stiffness_figure(per_trajectory[name], path, title=experiment.title + " (per-trajectory errors, 15 s)")
                 files.append(path.name)
+        elif any(entry.get("carried") for entry in tables.get(name, {}).values()):
+            files += [file for file in (f"{name}_trajectories.png", f"{name}_accumulated_error.png") if (directory / file).exists()]
         else:
             (setting,) = experiment.settings
             curves = {}
@@ -323,10 +372,19 @@ def _figures(out: Path, names: list[str], per_trajectory: dict[str, Any]) -> dic
     return written
 
 
-def _value(stats: dict[str, float] | None) -> str:
+def _value(stats: dict[str, float] | None, carried: bool = False) -> str:
     if not stats or stats.get("mean") is None:
         return "—"
-    return f"{stats['mean']:.3e} ± {stats['std']:.2e}"
+    return f"{stats['mean']:.3e} ± {stats['std']:.2e}" + (CARRIED_MARK if carried else "")
+
+
+def _carried_note(entries: list[dict[str, Any]], source: str | None) -> list[str]:
+    """The footnote of a section where any of ``entries`` is carried."""
+    if not any(entry.get("carried") for entry in entries):
+        return []
+    return [f"† Carried ({CARRIED_FILE}) from {source}: the summary of a finished run whose directory was lost; "
+            "its per-trajectory values and curves were not kept (the box plot marks its mean with a diamond; a table's "
+            "figures are those drawn when its curves existed).", ""]
 
 
 def _ratio(ours: dict[str, float] | None, theirs: dict[str, float] | None) -> str:
@@ -342,7 +400,7 @@ def _tight_heading(entries: list[dict[str, Any]]) -> str:
 
 def _tight_table(table: dict[str, Any], floor: dict[str, Any]) -> list[str]:
     """The methods' and the exact dynamics' errors with the tight evaluation solver, where evaluated."""
-    rows = [(figures.LABELS[m], table[m]) for m in MODEL_ORDER if "tight" in table.get(m, {})]
+    rows = [(_label(m, table[m]), table[m]) for m in MODEL_ORDER if "tight" in table.get(m, {})]
     if "tight" in floor:
         rows.append((figures.LABELS[FLOOR], floor))
     if not rows:
@@ -363,11 +421,17 @@ FLOOR_NOTE = (
 )
 
 
+def _label(model: str, entry: dict[str, Any]) -> str:
+    return figures.LABELS[model] + (CARRIED_MARK if entry.get("carried") else "")
+
+
 def _experiment_section(
-    name: str, table: dict[str, Any], files: list[str], seeds: int, waiting: dict[str, Any], floor: dict[str, Any]
+    name: str, table: dict[str, Any], files: list[str], seeds: int, waiting: dict[str, Any], floor: dict[str, Any],
+    carried_source: str | None = None,
 ) -> list[str]:
     """One experiment's section of ``report.md``; ``waiting`` holds the status of its cells without
-    metrics, ``floor`` the exact dynamics' entry (for ``stiffness`` by m2)."""
+    metrics, ``floor`` the exact dynamics' entry (for ``stiffness`` by m2), ``carried_source`` where
+    its carried entries (marked †) come from."""
     experiment = EXPERIMENTS[name]
     lines = [f"## {experiment.title}", ""]
     if name == "table3":
@@ -409,7 +473,7 @@ def _experiment_section(
             lines.append("| m2 | " + " | ".join(figures.LABELS[m] for m in MODEL_ORDER if m in table) + f" | {figures.LABELS[FLOOR]} |")
             lines.append("|---" * (2 + sum(m in table for m in MODEL_ORDER)) + "|")
             for mass in masses:
-                cells = [_value(table[m].get(f"{mass:g}", {}).get(key)) for m in MODEL_ORDER if m in table]
+                cells = [_value((entry := table[m].get(f"{mass:g}", {})).get(key), entry.get("carried", False)) for m in MODEL_ORDER if m in table]
                 lines.append(f"| {mass:g} | " + " | ".join(cells) + f" | {_value(floor.get(f'{mass:g}', {}).get(key))} |")
             lines.append("")
         lines += [FLOOR_NOTE.replace("The last row", "The last column"), ""]
@@ -419,13 +483,15 @@ def _experiment_section(
             lines.append("| m2 | " + " | ".join(figures.LABELS[m] for m in MODEL_ORDER if m in table) + f" | {figures.LABELS[FLOOR]} |")
             lines.append("|---" * (2 + sum(m in table for m in MODEL_ORDER)) + "|")
             for mass in masses:
-                cells = [_value(table[m].get(f"{mass:g}", {}).get("tight", {}).get("mse_e")) for m in MODEL_ORDER if m in table]
+                cells = [_value((entry := table[m].get(f"{mass:g}", {})).get("tight", {}).get("mse_e"), entry.get("carried", False))
+                         for m in MODEL_ORDER if m in table]
                 cells.append(_value(floor.get(f"{mass:g}", {}).get("tight", {}).get("mse_e")))
                 lines.append(f"| {mass:g} | " + " | ".join(cells) + " |")
             lines.append("")
         missing = [f"- {figures.LABELS[m]}, m2 = {pending_summary(waiting[m])}" for m in MODEL_ORDER if m in waiting]
         if missing:
             lines += ["Not yet in these tables:", "", *missing, ""]
+        lines += _carried_note([entry for by_mass in table.values() for entry in by_mass.values()], carried_source)
         lines += [f"Paper: {paper.STIFFNESS_CLAIMS}", ""]
     else:
         lines += [
@@ -441,7 +507,7 @@ def _experiment_section(
             reported = entry.get("paper", {})
             violation = entry.get("max_constraint_violation")
             lines.append(
-                f"| {figures.LABELS[model]} | {_value(entry.get('mse_q'))} | {_value(reported.get('mse_q'))} "
+                f"| {_label(model, entry)} | {_value(entry.get('mse_q'))} | {_value(reported.get('mse_q'))} "
                 f"| {_ratio(entry.get('mse_q'), reported.get('mse_q'))} | {_value(entry.get('mse_e'))} "
                 f"| {_value(reported.get('mse_e'))} | {_ratio(entry.get('mse_e'), reported.get('mse_e'))} "
                 f"| {_value(entry.get('mse_q_5s'))} | {_value(entry.get('mse_e_5s'))} "
@@ -458,6 +524,7 @@ def _experiment_section(
             lines += ["", FLOOR_NOTE]
         lines += _tight_table(table, floor)
         lines.append("")
+        lines += _carried_note(list(table.values()), carried_source)
         if seeds > 1:
             lines += ["Across seeds (mean ± std of the per-seed trajectory means):", "",
                       "| method | MSE_q | MSE_E | MSE_q first 5 s | MSE_E first 5 s |", "|---|---|---|---|---|"]
@@ -544,7 +611,7 @@ def markdown(results: dict[str, Any], names: list[str], context: dict[str, Any],
     for name in names:
         lines += _experiment_section(
             name, results.get(name, {}), written.get(name, []), context["seeds"], results["pending"].get(name, {}),
-            results["evaluation_floor"].get(name, {}),
+            results["evaluation_floor"].get(name, {}), results.get("carried_from"),
         )
     if notes:
         lines += ["## Discussion", "", notes.strip(), ""]
@@ -555,9 +622,10 @@ def write_outputs(out: Path, names: list[str], context: dict[str, Any]) -> dict[
     """Write ``results.json``, ``report.md`` and ``figures/`` into ``out``; return the results."""
     from mdann.data import _versions
 
-    tables, per_trajectory = collect(out, names)
+    carried = read_carried(out)
+    tables, per_trajectory = collect(out, names, carried)
     sittings = context["sittings"]
-    waiting = pending(out, names, context["preset"], sittings[-1].get("failures", []) if sittings else [])
+    waiting = pending(out, names, context["preset"], sittings[-1].get("failures", []) if sittings else [], carried)
     results: dict[str, Any] = {
         "preset": context["preset"]["name"],
         "preset_settings": context["preset"],
@@ -570,7 +638,9 @@ def write_outputs(out: Path, names: list[str], context: dict[str, Any]) -> dict[
         "pending": waiting,
         "evaluation_floor": evaluation_floors(out, names),
     }
-    written = _figures(out, names, per_trajectory)
+    if carried["cells"]:
+        results["carried_from"] = carried["source"]
+    written = _figures(out, names, per_trajectory, tables)
     notes_path = out / NOTES_FILE
     notes = notes_path.read_text() if notes_path.exists() else None
     _io.atomic_write_json(out / "results.json", results)

@@ -627,6 +627,15 @@ def _mast_tasks(chosen: Preset, out: Path) -> list[MastTask]:
     ]
 
 
+def carried_models(carried: dict[str, Any], out: Path, setting: Setting, models: Sequence[str]) -> list[str]:
+    """Those of ``models`` whose cell of ``setting`` is ``carried`` (``out/carried.json``, see
+    :func:`mdann.report.read_carried`) and has no run directory: they are reported from the record,
+    not trained again. A run directory (a training started again) takes over from the record."""
+    from mdann.report import carried_entry
+
+    return [m for m in models if carried_entry(carried, setting, m) is not None and not (out / "runs" / setting.key / m).exists()]
+
+
 def _run_sitting(
     names: list[str],
     chosen: Preset,
@@ -637,8 +646,14 @@ def _run_sitting(
     workers: int,
     say: Callable[[str], None],
     show_bar: bool,
+    carried: dict[str, Any],
 ) -> tuple[dict[Setting, dict[str, Any]], list[str]]:
-    """One sitting: prepare the datasets, then train, evaluate and deploy on a pool of ``workers``."""
+    """One sitting: prepare the datasets, then train, evaluate and deploy on a pool of ``workers``
+    (all but the ``carried`` cells)."""
+    kept = {setting: carried_models(carried, out, setting, trained_models) for setting in settings}
+    for setting, models in kept.items():
+        if models:
+            say(f"  {setting.key}: kept from {out / 'carried.json'}, not trained: {', '.join(models)}")
     with worker_pool(workers) as pool:
 
         def trainings_of(setting: Setting, record: dict[str, Any]) -> list[TrainingTask]:
@@ -655,12 +670,14 @@ def _run_sitting(
                     tight_evaluation=chosen.tight_evaluation,
                 )
                 for model in trained_models
+                if model not in kept[setting]
             ]
 
         say(f"preparing {len(settings)} dataset(s) in {out / 'data'}")
         prepares = [PrepareTask(s, chosen, str(out / "data" / s.key), chosen.batch) for s in settings]
-        if settings and trained_models:
-            say(f"training and evaluating {len(settings) * len(trained_models)} model(s) with {workers} worker process(es), each once its dataset is ready")
+        trained = sum(len(trained_models) - len(kept[s]) for s in settings)
+        if trained:
+            say(f"training and evaluating {trained} model(s) with {workers} worker process(es), each once its dataset is ready")
         masts = _mast_tasks(chosen, out) if "table3" in names else []
         if masts:
             say(f"deploying the scissor mast: {', '.join(task.label for task in masts)}")
@@ -732,7 +749,7 @@ def reproduce(
 ) -> dict[str, Any]:
     """Run (or complete) the experiments with the budget of ``preset_name`` into ``out``; write the
     report, ``results.json`` and the figures; return the results."""
-    from mdann.report import write_outputs
+    from mdann.report import read_carried, write_outputs
 
     names = resolve_experiments(experiments)
     chosen = preset(preset_name)
@@ -752,12 +769,13 @@ def reproduce(
         show_bar = sys.stderr.isatty()
     settings = list(dict.fromkeys(s for name in names for s in EXPERIMENTS[name].settings))
     started = time.perf_counter()
+    carried = read_carried(out)
     with _io.DirectoryLock(out):
         state = _read_state(out, chosen, seeds)
         trained_models = [model for model in MODEL_ORDER if model in models]
         began = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
         try:
-            prepared, failures = _run_sitting(names, chosen, settings, trained_models, seeds, out, workers, say, show_bar)
+            prepared, failures = _run_sitting(names, chosen, settings, trained_models, seeds, out, workers, say, show_bar, carried)
         except BaseException as error:  # Ctrl-C, SIGTERM or a crash: the time spent still counts
             failures = [] if isinstance(error, KeyboardInterrupt) else [f"sitting ended by {type(error).__name__}: {error}"]
             _record_sitting(out, state, names, workers, began, time.perf_counter() - started, failures=failures, interrupted=True)

@@ -606,6 +606,7 @@ def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: b
 
     started = first_step = time.perf_counter()
     loss = grad_norm = jnp.nan
+    first_record = True
     with history_path.open("a") as history, tqdm(
         total=config.steps, initial=start, desc=f"training {config.model}", unit="step", disable=None if progress else True
     ) as bar:
@@ -632,6 +633,8 @@ def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: b
                     lr = float(build_schedule(config)(step)) * float(np.mean(np.asarray(new_guard.lr_scale)))
                     record = {"step": done, "loss": _finite_or_none(value), "grad_norm": _finite_or_none(float(np.mean(grad_norm))), "lr": lr,
                               "seconds": round(time.perf_counter() - started, 3)}
+                    if first_record:  # `seconds` restart here; marked, as a slow restart need not show a decrease
+                        record["sitting_start"], first_record = True, False
                     if config.seeds > 1:
                         record["seed_losses"] = [_finite_or_none(x) for x in seed_losses.tolist()]
                     history.write(json.dumps(record) + "\n")
