@@ -354,6 +354,13 @@ def test_a_carried_cell_is_reported_from_its_record_and_not_trained(smoke_table2
     assert "† Carried (carried.json) from results.json of an earlier machine" in report
     assert (out / "figures" / "table2_trajectories.png").read_bytes() == drawn  # not redrawn without NODE's curves
     assert "figures/table2_trajectories.png" in report and "figures/table2_accumulated_error.png" not in report
+    from mdann.cli import _print_results
+
+    capsys.readouterr()
+    _print_results(results, ["table2"])
+    printed = capsys.readouterr().out.splitlines()
+    assert any(line.startswith("NODE †") for line in printed) and any(line.startswith("CLNN  ") for line in printed)
+    assert printed[-1] == "†: carried (carried.json) from results.json of an earlier machine"
 
 
 def test_a_carried_record_that_is_not_one_is_refused(tmp_path, capsys):

@@ -289,11 +289,14 @@ def command_evaluate(args: argparse.Namespace) -> int:
 
 def _print_results(results: dict[str, Any], names: list[str]) -> None:
     from mdann.figures import LABELS
-    from mdann.report import pending_summary
+    from mdann.report import CARRIED_FILE, CARRIED_MARK, pending_summary
     from mdann.reproduce import EXPERIMENTS, MODEL_ORDER
 
     def cell(stats: dict[str, Any] | None) -> str:
         return "—" if not stats or stats.get("mean") is None else f"{stats['mean']:.2e} ± {stats['std']:.1e}"
+
+    def mark(entry: dict[str, Any]) -> str:
+        return CARRIED_MARK if entry.get("carried") else ""
 
     for name in names:
         table = results.get(name, {})
@@ -319,7 +322,7 @@ def _print_results(results: dict[str, Any], names: list[str]) -> None:
             masses = sorted({float(m) for by_mass in table.values() for m in by_mass})
             print(f"{'MSE_E (J²) by m2':<16}" + "".join(f"{LABELS[m]:>22}" for m in MODEL_ORDER if m in table) + f"{'exact, same solver':>22}")
             for mass in masses:
-                print(f"{mass:<16g}" + "".join(f"{cell(table[m].get(f'{mass:g}', {}).get('mse_e')):>22}" for m in MODEL_ORDER if m in table)
+                print(f"{mass:<16g}" + "".join(f"{cell((e := table[m].get(f'{mass:g}', {})).get('mse_e')) + mark(e):>22}" for m in MODEL_ORDER if m in table)
                       + f"{cell(floor.get(f'{mass:g}', {}).get('mse_e')):>22}")
             waiting = results.get("pending", {}).get(name, {})
             for model in MODEL_ORDER:
@@ -336,13 +339,15 @@ def _print_results(results: dict[str, Any], names: list[str]) -> None:
                 continue
             reported = entry.get("paper", {})
             print(
-                f"{LABELS[model]:<13}{cell(entry.get('mse_q')):>22}{cell(reported.get('mse_q')):>22}"
+                f"{LABELS[model] + mark(entry):<13}{cell(entry.get('mse_q')):>22}{cell(reported.get('mse_q')):>22}"
                 f"{cell(entry.get('mse_e')):>22}{cell(reported.get('mse_e')):>22}"
                 + (f"{cell(entry.get('tight', {}).get('mse_e')):>22}" if tight else "")
             )
         if floor:  # the exact dynamics through the same evaluation solver: what the solver alone leaves
             print(f"{'exact (floor)':<13}{cell(floor.get('mse_q')):>22}{'':>22}{cell(floor.get('mse_e')):>22}"
                   + (f"{'':>22}{cell(floor.get('tight', {}).get('mse_e')):>22}" if tight else ""))
+    if results.get("carried_from"):
+        print(f"\n†: carried ({CARRIED_FILE}) from {results['carried_from']}")
 
 
 def _report_command(command: str | None) -> str | None:
