@@ -383,5 +383,6 @@ def test_the_stiffness_box_plot_marks_a_carried_mean(tmp_path, monkeypatch):
     energy, position = figure.axes
     (diamond,) = [c for c in energy.collections if len(c.get_offsets())]
     assert np.allclose(diamond.get_offsets(), [[1.0, 123.0]])  # at m2 = 200 (second group), at the mean
-    assert "mean only (values not kept)" in [text.get_text() for text in energy.get_legend().get_texts()]
+    (legend,) = figure.legends
+    assert [text.get_text() for text in legend.get_texts()] == ["CLNN", "mean only (values not kept)"]
     assert np.allclose([c for c in position.collections if len(c.get_offsets())][0].get_offsets(), [[1.0, 0.5]])

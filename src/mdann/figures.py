@@ -188,9 +188,11 @@ def stiffness_figure(per_trajectory: Mapping[str, Mapping[float, Mapping[str, li
         axis.set_ylabel(unit)
         axis.set_yscale("log")
         axis.grid(True, axis="y", alpha=0.3)
-    axes[0].legend(fontsize=8)
+    handles, labels = axes[0].get_legend_handles_labels()
     figure.suptitle(title, fontsize=11)
     figure.tight_layout()
+    # below the panels, where it hides no box (the saved image's tight bounding box takes it in)
+    figure.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=len(labels), fontsize=8, frameon=False)
     _save(figure, path)
     plt.close(figure)
 
