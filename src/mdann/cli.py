@@ -289,14 +289,11 @@ def command_evaluate(args: argparse.Namespace) -> int:
 
 def _print_results(results: dict[str, Any], names: list[str]) -> None:
     from mdann.figures import LABELS
-    from mdann.report import CARRIED_FILE, CARRIED_MARK, pending_summary
+    from mdann.report import CARRIED_FILE, carried_mark as mark, pending_summary
     from mdann.reproduce import EXPERIMENTS, MODEL_ORDER
 
     def cell(stats: dict[str, Any] | None) -> str:
         return "—" if not stats or stats.get("mean") is None else f"{stats['mean']:.2e} ± {stats['std']:.1e}"
-
-    def mark(entry: dict[str, Any]) -> str:
-        return CARRIED_MARK if entry.get("carried") else ""
 
     for name in names:
         table = results.get(name, {})

@@ -372,10 +372,10 @@ def _figures(out: Path, names: list[str], per_trajectory: dict[str, Any], tables
     return written
 
 
-def _value(stats: dict[str, float] | None, carried: bool = False) -> str:
+def _value(stats: dict[str, float] | None, mark: str = "") -> str:
     if not stats or stats.get("mean") is None:
         return "—"
-    return f"{stats['mean']:.3e} ± {stats['std']:.2e}" + (CARRIED_MARK if carried else "")
+    return f"{stats['mean']:.3e} ± {stats['std']:.2e}{mark}"
 
 
 def _carried_note(entries: list[dict[str, Any]], source: str | None) -> list[str]:
@@ -421,8 +421,13 @@ FLOOR_NOTE = (
 )
 
 
+def carried_mark(entry: dict[str, Any]) -> str:
+    """The mark of a carried entry in a table (empty for any other)."""
+    return CARRIED_MARK if entry.get("carried") else ""
+
+
 def _label(model: str, entry: dict[str, Any]) -> str:
-    return figures.LABELS[model] + (CARRIED_MARK if entry.get("carried") else "")
+    return figures.LABELS[model] + carried_mark(entry)
 
 
 def _experiment_section(
@@ -473,7 +478,7 @@ def _experiment_section(
             lines.append("| m2 | " + " | ".join(figures.LABELS[m] for m in MODEL_ORDER if m in table) + f" | {figures.LABELS[FLOOR]} |")
             lines.append("|---" * (2 + sum(m in table for m in MODEL_ORDER)) + "|")
             for mass in masses:
-                cells = [_value((entry := table[m].get(f"{mass:g}", {})).get(key), entry.get("carried", False)) for m in MODEL_ORDER if m in table]
+                cells = [_value((entry := table[m].get(f"{mass:g}", {})).get(key), carried_mark(entry)) for m in MODEL_ORDER if m in table]
                 lines.append(f"| {mass:g} | " + " | ".join(cells) + f" | {_value(floor.get(f'{mass:g}', {}).get(key))} |")
             lines.append("")
         lines += [FLOOR_NOTE.replace("The last row", "The last column"), ""]
@@ -483,7 +488,7 @@ def _experiment_section(
             lines.append("| m2 | " + " | ".join(figures.LABELS[m] for m in MODEL_ORDER if m in table) + f" | {figures.LABELS[FLOOR]} |")
             lines.append("|---" * (2 + sum(m in table for m in MODEL_ORDER)) + "|")
             for mass in masses:
-                cells = [_value((entry := table[m].get(f"{mass:g}", {})).get("tight", {}).get("mse_e"), entry.get("carried", False))
+                cells = [_value((entry := table[m].get(f"{mass:g}", {})).get("tight", {}).get("mse_e"), carried_mark(entry))
                          for m in MODEL_ORDER if m in table]
                 cells.append(_value(floor.get(f"{mass:g}", {}).get("tight", {}).get("mse_e")))
                 lines.append(f"| {mass:g} | " + " | ".join(cells) + " |")
