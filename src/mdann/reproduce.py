@@ -650,10 +650,12 @@ def _run_sitting(
 ) -> tuple[dict[Setting, dict[str, Any]], list[str]]:
     """One sitting: prepare the datasets, then train, evaluate and deploy on a pool of ``workers``
     (all but the ``carried`` cells)."""
+    from mdann.report import CARRIED_FILE
+
     kept = {setting: carried_models(carried, out, setting, trained_models) for setting in settings}
     for setting, models in kept.items():
         if models:
-            say(f"  {setting.key}: kept from {out / 'carried.json'}, not trained: {', '.join(models)}")
+            say(f"  {setting.key}: kept from {out / CARRIED_FILE}, not trained: {', '.join(models)}")
     with worker_pool(workers) as pool:
 
         def trainings_of(setting: Setting, record: dict[str, Any]) -> list[TrainingTask]:
