@@ -68,6 +68,21 @@ def test_smoke_second_run_skips_finished_work(smoke_table2):
     assert "over 2 sitting(s) (" in (out / "report.md").read_text()
 
 
+def test_a_finished_run_without_its_checkpoint_is_not_trained_again(smoke_table2, tmp_path):
+    """A fresh clone has a run's metrics and history (committed) but not its checkpoint (ignored)."""
+    import shutil
+
+    out = tmp_path / "clone"
+    shutil.copytree(smoke_table2[0], out, ignore=shutil.ignore_patterns(CHECKPOINT, ".lock"))
+    run = out / "runs" / EXPERIMENTS["table2"].settings[0].key / "node"
+    kept = {name: (run / name).read_bytes() for name in ("history.jsonl", "metrics.json", "curves.npz")}
+    assert main(["reproduce", "table2", "--preset", "smoke", "--out", str(out)]) == 0
+    assert not (run / CHECKPOINT).exists()
+    assert {name: (run / name).read_bytes() for name in kept} == kept
+    results = json.loads((out / "results.json").read_text())
+    assert results["pending"] == {} and set(results["table2"]) == set(MODEL_ORDER)
+
+
 def test_a_sitting_records_the_commit_of_its_source(smoke_table2):
     out, _ = smoke_table2
     package = Path(mdann.__file__).resolve().parent

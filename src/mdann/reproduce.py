@@ -375,27 +375,36 @@ def training_config(task: TrainingTask):
 def train_and_evaluate(task: TrainingTask) -> dict[str, Any]:
     """Train ``task.model`` (resuming a checkpoint, skipping a finished run), then evaluate it
     (with SPEC's solver, and the tight one when the task asks) unless the metrics on disk already
-    score this checkpoint."""
+    score this checkpoint. A run whose checkpoint is missing but whose metrics score the full
+    training (a fresh clone: checkpoints are not committed) counts as finished."""
     from mdann.data import load_dataset
     from mdann.metrics import EVALUATION_INTEGRATOR, TIGHT_EVALUATION_INTEGRATOR, evaluate_run, is_current, output_files
     from mdann.train import train
 
     run = Path(task.run)
     dataset = load_dataset(task.data)
-    config = training_config(task)
+    integrators = (EVALUATION_INTEGRATOR, TIGHT_EVALUATION_INTEGRATOR) if task.tight_evaluation else (EVALUATION_INTEGRATOR,)
+
+    def scored(integrator: Integrator) -> bool:
+        return is_current(_io.read_json_or_none(run / output_files(integrator)[0]), dataset, task.steps, integrator)
+
+    step = _checkpoint_step(run)
+    if step is None and all(scored(integrator) for integrator in integrators):
+        # A finished run whose checkpoint is gone (checkpoints are not kept under git): its metrics
+        # score all task.steps on this dataset, so there is nothing to train or evaluate again.
+        return {"label": task.label, "evaluated": False, "trained": False}
     run.mkdir(parents=True, exist_ok=True)
     log = (run / "train.log").open("a")
     trained = False
     try:
-        step = _checkpoint_step(run)
         if step is None or step < task.steps:
-            train(dataset, config, run, resume=step is not None, report=lambda line: print(line, file=log, flush=True), progress=False)
+            train(dataset, training_config(task), run, resume=step is not None, report=lambda line: print(line, file=log, flush=True), progress=False)
             trained = True
     finally:
         log.close()
     evaluated = False
-    for integrator in (EVALUATION_INTEGRATOR, TIGHT_EVALUATION_INTEGRATOR) if task.tight_evaluation else (EVALUATION_INTEGRATOR,):
-        if trained or not is_current(_io.read_json_or_none(run / output_files(integrator)[0]), dataset, task.steps, integrator):
+    for integrator in integrators:
+        if trained or not scored(integrator):
             evaluate_run(run, dataset, integrator=integrator)
             evaluated = True
     return {"label": task.label, "evaluated": evaluated, "trained": trained}
