@@ -30,6 +30,8 @@ def spread(out: Path, setting: str, model: str, metrics_file: str) -> list[tuple
     metrics_path = out / "runs" / setting / model / metrics_file
     if not metrics_path.exists():
         raise SystemExit(f"{metrics_path}: not found (train and evaluate the run first)")
+    if not (out / "data" / setting / "test.npz").exists():
+        raise SystemExit(f"{out / 'data' / setting}: no dataset (a sitting of the reproduction regenerates it)")
     per_trajectory = json.loads(metrics_path.read_text())["per_trajectory"]
     mse_e, mse_q = np.asarray(per_trajectory["mse_e"]), np.asarray(per_trajectory["mse_q"])
     with np.load(out / "data" / setting / "test.npz") as test:
@@ -62,9 +64,10 @@ def main() -> None:
     args = parser.parse_args()
     metrics_file = "metrics_tight.json" if args.tight else "metrics.json"
     for setting in args.settings:
+        rows = spread(args.out, setting, args.model, metrics_file)  # before the header: a missing run fails cleanly
         print(f"\n{setting} · {args.model} ({metrics_file}, over the test trajectories)\n")
         print("| quantity | value |\n|---|---|")
-        for label, value in spread(args.out, setting, args.model, metrics_file):
+        for label, value in rows:
             print(f"| {label} | {value} |")
 
 
