@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -70,8 +71,6 @@ def test_smoke_second_run_skips_finished_work(smoke_table2):
 
 def test_a_finished_run_without_its_checkpoint_is_not_trained_again(smoke_table2, tmp_path):
     """A fresh clone has a run's metrics and history (committed) but not its checkpoint (ignored)."""
-    import shutil
-
     out = tmp_path / "clone"
     shutil.copytree(smoke_table2[0], out, ignore=shutil.ignore_patterns(CHECKPOINT, ".lock"))
     run = out / "runs" / EXPERIMENTS["table2"].settings[0].key / "node"
