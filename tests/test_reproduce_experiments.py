@@ -49,17 +49,19 @@ def test_workers_are_pinned_one_per_core():
     cores = sorted(os.sched_getaffinity(0))
     assert reproduce_module.worker_cores(len(cores)) == tuple(cores)
     assert reproduce_module.worker_cores(1) == ()  # a lone worker keeps every core for XLA's threads
-    assert "EQX_ON_ERROR" not in os.environ
+    assert "EQX_ON_ERROR" not in os.environ and "XLA_PYTHON_CLIENT_PREALLOCATE" not in os.environ
     with reproduce_module.worker_pool(2) as pool:
         # two tasks that overlap in time, so that both workers answer
         answers = list(pool.map(_affinity_after, [1.0, 1.0]))
-    assert sorted(affinity for affinity, _ in answers) == [[cores[0]], [cores[1]]]
-    # in the workers a failed Equinox check gives NaNs, not a host callback (cacheable programs)
-    assert all(math.isnan(checked) for _, checked in answers) and "EQX_ON_ERROR" not in os.environ
+    assert sorted(affinity for affinity, _, _ in answers) == [[cores[0]], [cores[1]]]
+    # in the workers a failed Equinox check gives NaNs, not a host callback (cacheable programs),
+    # and a GPU's memory is allocated on demand (two workers share one device)
+    assert all(math.isnan(checked) and preallocate == "false" for _, checked, preallocate in answers)
+    assert "EQX_ON_ERROR" not in os.environ and "XLA_PYTHON_CLIENT_PREALLOCATE" not in os.environ
 
 
-def _affinity_after(seconds: float) -> tuple[list[int], float]:
-    """The worker's cores, and what a jitted failing ``eqx.error_if`` returns there."""
+def _affinity_after(seconds: float) -> tuple[list[int], float, str | None]:
+    """The worker's cores, what a jitted failing ``eqx.error_if`` returns there, and its GPU memory setting."""
     import time
 
     import equinox as eqx
@@ -67,4 +69,4 @@ def _affinity_after(seconds: float) -> tuple[list[int], float]:
 
     time.sleep(seconds)
     checked = jax.jit(lambda x: eqx.error_if(x, x > 0, "positive"))(1.0)
-    return sorted(os.sched_getaffinity(0)), float(checked)
+    return sorted(os.sched_getaffinity(0)), float(checked), os.environ.get("XLA_PYTHON_CLIENT_PREALLOCATE")

@@ -12,14 +12,19 @@ import pytest
 import mdann
 from mdann import models
 from mdann.models import true_dynamics
+from mdann import rollout
 from mdann.rollout import Integrator, rollout_batch
 from mdann.train import (
+    Guard,
     TrainConfig,
     build_model,
+    build_optimizer,
     choose_integrator,
+    group_levels,
     integrator_floor,
     load_run,
     loss_scales,
+    make_step,
     make_windows,
     order_by_difficulty,
     train,
@@ -86,6 +91,67 @@ def test_a_batch_solved_in_groups_is_each_group_solved_alone(tiny_datasets):
     assert bool(jnp.all(ok))
     # each group meets the tolerance: positions within a few rtol of the data (the dense reference)
     assert float(jnp.max(jnp.abs(q - windows.q[index]))) < 1e-4
+
+
+def test_fixed_step_scan_takes_the_steps_of_diffrax_own_loop(tiny_datasets, monkeypatch):
+    """The scan of RK4 steps (stages kept for the backward pass) against Diffrax's step-to loop, float64."""
+    _, double = tiny_datasets["double"]
+    windows = make_windows(double.train.q, double.train.v, double.train.t, 5)
+    model, times = true_dynamics(double.system), jnp.asarray(windows.times)
+    q0, v0 = jnp.asarray(windows.q[:, 0]), jnp.asarray(windows.v[:, 0])
+    scanned = rollout_batch(model, q0, v0, times, Integrator("rk4", 4))
+    monkeypatch.setattr(rollout, "SCAN_LIMIT", 0)
+    looped = rollout_batch(model, q0, v0, times, Integrator("rk4", 4))
+    for a, b in zip(scanned[:2], looped[:2]):
+        np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-13)
+    assert bool(jnp.all(scanned[2]))
+
+
+def test_a_per_window_schedule_gives_each_window_the_substeps_it_needs(tiny_datasets):
+    _, double = tiny_datasets["double"]
+    windows = make_windows(double.train.q, double.train.v, double.train.t, 5)
+    scales = loss_scales(double.train.q, double.train.v, "std")
+    schedule = Integrator("rk4", 32, window_tolerance=1e-9, groups=4)
+    assert schedule.substep_choices == (1, 2, 4, 8, 16, 32) and schedule.group_count(16) == 4
+    with pytest.raises(mdann.ConfigurationError, match="power of two"):
+        Integrator("rk4", 12, window_tolerance=1e-9)
+    required = window_difficulty(double, windows, schedule)
+    assert required.min() < required.max() < len(schedule.substep_choices) - 1  # some windows need more, none hits the cap
+    model, times = true_dynamics(double.system), jnp.asarray(windows.times)
+    index = order_by_difficulty(np.arange(windows.count), required)
+    levels = group_levels(index, required, schedule)
+    assert list(levels) == [required[rows].max() for rows in np.split(index, 4)]
+    args = (jnp.asarray(windows.q[index]), jnp.asarray(windows.v[index]), times, schedule, *map(jnp.asarray, scales))
+    losses = np.asarray(window_losses(model, *args, levels=jnp.asarray(levels)))
+    assert losses.max() <= 1e-9  # every window meets the tolerance with its group's substeps
+    for level, rows in zip(levels, np.split(np.arange(16), 4)):  # each group is the plain RK4 solve of its count
+        plain = Integrator("rk4", schedule.substep_choices[level])
+        alone = window_losses(model, args[0][rows], args[1][rows], times, plain, *map(jnp.asarray, scales))
+        np.testing.assert_allclose(losses[rows], alone, rtol=1e-10, atol=1e-20)
+    floor = integrator_floor(double, windows, schedule, scales)
+    assert floor["max"] <= 1e-9 and floor["integrator"].startswith("rk4 with 1-32 substeps per window")
+
+
+def test_a_per_window_training_step_is_the_mean_of_its_groups(tiny_datasets):
+    """The grouped value and gradient (the substeps chosen outside the differentiation) against the
+    gradient of the mean window loss with every group at the same substeps."""
+    _, double = tiny_datasets["double"]
+    windows = make_windows(double.train.q, double.train.v, double.train.t, 5)
+    scales = [jnp.asarray(s) for s in loss_scales(double.train.q, double.train.v, "std")]
+    config = TrainConfig(model="clnn", options={"width": 16}, steps=10, batch=16, dtype="float64")
+    model = build_model(config, double)
+    params, static = eqx.partition(model, models.trainable_mask(model))
+    optimizer = build_optimizer(config)
+    schedule = Integrator("rk4", 4, window_tolerance=1e-9, groups=4)
+    q, v, times = jnp.asarray(windows.q), jnp.asarray(windows.v), jnp.asarray(windows.times)
+    guard = Guard.fresh(1, jnp.float64)
+    grouped = make_step(optimizer, schedule)(params, static, optimizer.init(params), guard, jnp.asarray(0), q, v, times, *scales,
+                                            jnp.asarray([2, 2, 2, 2], jnp.int32))
+    plain = make_step(optimizer, Integrator("rk4", 4))(params, static, optimizer.init(params), guard, jnp.asarray(0), q, v, times, *scales)
+    np.testing.assert_allclose(grouped[3], plain[3], rtol=1e-12)  # the loss
+    np.testing.assert_allclose(grouped[4], plain[4], rtol=1e-10)  # the gradient norm
+    for a, b in zip(jax.tree_util.tree_leaves(grouped[0]), jax.tree_util.tree_leaves(plain[0])):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)  # the updated parameters
 
 
 def mean_window_loss(model, dataset, config):

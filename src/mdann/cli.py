@@ -108,8 +108,12 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--init", metavar="RUN", help="start from RUN's trained model (same method and options), with a fresh optimizer")
     train.add_argument("--loss-scale", choices=["std", "none"], default="std", help="divide q and v by their std (default) or not")
     train.add_argument("--dtype", choices=["float32", "float64"], default="float32")
-    train.add_argument("--integrator", choices=["auto", "rk4", "dopri5"], default="auto", help="training integrator (default: by floor)")
-    train.add_argument("--substeps", type=_positive_int, default=1, help="RK4 substeps per sample interval with --integrator rk4")
+    train.add_argument("--integrator", choices=["auto", "rk4", "rk4-per-window", "dopri5"], default="auto",
+                       help="training integrator (default: by floor); rk4-per-window gives each window the fewest of 1, 2, 4, ... "
+                            "RK4 substeps its true dynamics need")
+    train.add_argument("--substeps", type=_positive_int, default=1,
+                       help="RK4 substeps per sample interval with --integrator rk4; the largest (a power of two, default 32) "
+                            "with rk4-per-window")
     train.add_argument("--rtol", type=_positive_float, default=None, help="relative tolerance with --integrator dopri5 (default 1e-6)")
     train.add_argument("--atol", type=_positive_float, default=None, help="absolute tolerance with --integrator dopri5 (default 1e-8)")
     train.add_argument("--option", action="append", metavar="NAME=VALUE", help="model option, e.g. width=128 (repeatable)")

@@ -24,7 +24,9 @@ XLA_CPU_DEFAULTS = {"xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE
 # (the callback's address is part of its key), so without this every worker recompiles every
 # training step, evaluation and floor program in every run. mdann passes only grids it built and
 # validated, runs every solve with throw=False and checks results and finiteness itself.
-WORKER_ENVIRONMENT = {"EQX_ON_ERROR": "nan"}
+# On a GPU (`pip install mdann[cuda]`), each worker allocates device memory as it needs it instead of
+# taking 75 % of the device at start-up (JAX's default), so that the workers can share one GPU.
+WORKER_ENVIRONMENT = {"EQX_ON_ERROR": "nan", "XLA_PYTHON_CLIENT_PREALLOCATE": "false"}
 
 
 def compilation_cache_dir() -> Path | None:

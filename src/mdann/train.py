@@ -30,7 +30,7 @@ from mdann import _io
 from mdann.data import Dataset
 from mdann.errors import ConfigurationError, MdannError
 from mdann.models import AbstractDynamicsModel, cast_floating, make_model, parameter_count, trainable_mask, true_dynamics
-from mdann.rollout import Integrator, rollout_batch, step_counts
+from mdann.rollout import Integrator, rollout_batch, step_counts, substep_levels
 
 CHECKPOINT = "checkpoint.eqx"
 HISTORY = "history.jsonl"
@@ -42,7 +42,9 @@ BOOKKEEPING = ("checkpoint_every", "log_every")  # options that do not change th
 MAX_FAULTS = 8  # non-finite steps tolerated (each skipped, learning rate halved) before a run stops
 DIFFICULTY_GROUPS = 5  # dopri5 solves each batch, sorted by window difficulty, in this many groups
 DOPRI5_DEFAULT = Integrator("dopri5", rtol=1e-6, atol=1e-8, groups=DIFFICULTY_GROUPS)  # the finest candidate; --integrator dopri5
-AUTO_CANDIDATES = (
+# --integrator rk4-per-window: each window the fewest of 1, 2, ..., 32 RK4 substeps its true dynamics need
+PER_WINDOW_DEFAULT = Integrator("rk4", 32, window_tolerance=1e-7, groups=DIFFICULTY_GROUPS)
+AUTO_CANDIDATES = (  # the per-window RK4 schedule is not among them: 2.5x slower than dopri5 (benchmarks/RESULTS.md)
     Integrator("rk4", 1),
     Integrator("rk4", 2),
     Integrator("rk4", 4),
@@ -113,7 +115,7 @@ class TrainConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ConfigurationError(f"{name.replace('_', '-')} must be non-negative and finite, got {value!r}")
-        choices = {"optimizer": ("adamw", "adam"), "loss_scale": ("std", "none"), "dtype": tuple(DTYPES), "integrator": ("auto", "rk4", "dopri5")}
+        choices = {"optimizer": ("adamw", "adam"), "loss_scale": ("std", "none"), "dtype": tuple(DTYPES), "integrator": ("auto", "rk4", "rk4-per-window", "dopri5")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ConfigurationError(f"{name.replace('_', '-')} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
@@ -169,9 +171,10 @@ def position_normalization(q: np.ndarray) -> tuple[np.ndarray, float]:
     return center, float(np.sqrt(np.mean(np.sum((flat - center) ** 2, axis=-1))))
 
 
-def window_losses(model, q: jax.Array, v: jax.Array, times, integrator: Integrator, scale_q, scale_v) -> jax.Array:
-    """Scaled MSE of each window: mean over samples, bodies, axes, and (q, v)."""
-    q_hat, v_hat, _ = rollout_batch(model, q[:, 0], v[:, 0], times, integrator)
+def window_losses(model, q: jax.Array, v: jax.Array, times, integrator: Integrator, scale_q, scale_v, levels=None) -> jax.Array:
+    """Scaled MSE of each window: mean over samples, bodies, axes, and (q, v). ``levels``: the substep
+    level of each group for a per-window schedule (:func:`~mdann.rollout.substep_levels`)."""
+    q_hat, v_hat, _ = rollout_batch(model, q[:, 0], v[:, 0], times, integrator, levels=levels)
     error_q = jnp.mean(((q_hat - q) / scale_q) ** 2, axis=(1, 2, 3))
     error_v = jnp.mean(((v_hat - v) / scale_v) ** 2, axis=(1, 2, 3))
     return 0.5 * (error_q + error_v)
@@ -189,10 +192,15 @@ def window_difficulty(dataset: Dataset, windows: Windows, integrator: Integrator
     Sorting a batch by this number puts the few windows that need many small steps (a light bob
     whipped round) in the same group, so that the others keep their own larger steps: 2.8× faster
     MDANN training steps on the double pendulum (benchmarks/RESULTS.md). The batch itself, and so
-    the loss being minimized, is unchanged."""
-    if integrator.method != "dopri5" or integrator.groups == 1:
+    the loss being minimized, is unchanged.
+
+    For a per-window RK4 schedule the difficulty is the index, into the schedule's substep choices,
+    of the fewest substeps whose window loss (:func:`required_substep_levels`) meets its tolerance."""
+    if integrator.per_window:
+        return required_substep_levels(dataset, windows, integrator)
+    if not integrator.adaptive or integrator.groups == 1:
         return None
-    key = (dataset.fingerprint, windows.count, windows.q.shape[1], integrator.rtol, integrator.atol, integrator.max_steps)
+    key = (dataset.fingerprint, windows.count, windows.q.shape[1], integrator.method, integrator.rtol, integrator.atol, integrator.max_steps)
     if key not in _difficulty_cache:
         model = true_dynamics(dataset.system)
         times = jnp.asarray(windows.times)
@@ -202,6 +210,39 @@ def window_difficulty(dataset: Dataset, windows: Windows, integrator: Integrator
         ]
         _difficulty_cache[key] = np.concatenate(counts)
     return _difficulty_cache[key]
+
+
+def required_substep_levels(dataset: Dataset, windows: Windows, integrator: Integrator, *, chunk: int = 2000) -> np.ndarray:
+    """For each window, the index into ``integrator.substep_choices`` of the fewest RK4 substeps with
+    which the *true* dynamics (float64; the window loss on std-scaled positions and velocities, the
+    training default) reach at most ``integrator.window_tolerance``; the largest choice where none does."""
+    key = ("per-window", dataset.fingerprint, windows.count, windows.q.shape[1], integrator.substeps, integrator.window_tolerance)
+    if key not in _difficulty_cache:
+        model = true_dynamics(dataset.system)
+        times = jnp.asarray(windows.times)
+        scales = [jnp.asarray(s) for s in loss_scales(dataset.train.q, dataset.train.v, "std")]
+        required = np.full(windows.count, len(integrator.substep_choices) - 1)
+        pending = np.arange(windows.count)
+        for level, substeps in enumerate(integrator.substep_choices[:-1]):
+            plain = integrator.with_substeps(substeps)
+            losses = np.concatenate([
+                np.asarray(_compiled_window_losses(model, jnp.asarray(windows.q[rows]), jnp.asarray(windows.v[rows]), times, plain, *scales))
+                for rows in np.array_split(pending, max(1, -(-pending.size // chunk)))
+            ]) if pending.size else np.zeros(0)
+            met = np.isfinite(losses) & (losses <= integrator.window_tolerance)
+            required[pending[met]] = level
+            pending = pending[~met]
+        _difficulty_cache[key] = required
+    return _difficulty_cache[key]
+
+
+def group_levels(index: np.ndarray, difficulty: np.ndarray | None, integrator: Integrator) -> np.ndarray | None:
+    """The substep level of each group of a batch ``index`` sorted by :func:`order_by_difficulty`
+    (one row, or one row per seed: then one schedule for all seeds), or ``None`` unless
+    ``integrator`` is a per-window schedule."""
+    if not integrator.per_window:
+        return None
+    return substep_levels(difficulty[index], integrator.group_count(index.shape[-1])).astype(np.int32)
 
 
 def order_by_difficulty(index: np.ndarray, difficulty: np.ndarray | None) -> np.ndarray:
@@ -226,7 +267,10 @@ def integrator_floor(dataset: Dataset, windows: Windows, integrator: Integrator,
         index = order_by_difficulty(shuffled[start : start + chunk], difficulty)
         q = jnp.asarray(windows.q[index])
         v = jnp.asarray(windows.v[index])
-        values.append(np.asarray(_compiled_window_losses(model, q, v, times, integrator, jnp.asarray(scales[0]), jnp.asarray(scales[1]))))
+        levels = group_levels(index, difficulty, integrator)
+        values.append(np.asarray(_compiled_window_losses(
+            model, q, v, times, integrator, jnp.asarray(scales[0]), jnp.asarray(scales[1]), None if levels is None else jnp.asarray(levels)
+        )))
     losses = np.concatenate(values)
     losses = np.where(np.isfinite(losses), losses, np.inf)
     return {
@@ -245,6 +289,9 @@ def choose_integrator(
     """The training integrator of ``config`` and its measured floor (printed through ``report``)."""
     if config.integrator == "rk4":
         candidates: tuple[Integrator, ...] = (Integrator("rk4", config.substeps),)
+    elif config.integrator == "rk4-per-window":
+        substeps = PER_WINDOW_DEFAULT.substeps if config.substeps == 1 else config.substeps
+        candidates = (dataclasses.replace(PER_WINDOW_DEFAULT, substeps=substeps),)
     elif config.integrator == "dopri5":
         candidates = (
             Integrator(
@@ -349,12 +396,18 @@ def make_step(optimizer: optax.GradientTransformation, integrator: Integrator, s
     """
     losses = window_losses if losses is None else losses
 
-    def step(params, static, opt_state, guard, step_number, q, v, times, scale_q, scale_v):
+    def value_and_grad(params, static, q, v, times, scale_q, scale_v, levels):
+        if integrator.per_window:
+            return _per_window_value_and_grad(losses, integrator, params, static, q, v, times, scale_q, scale_v, levels)
+
         def loss_fn(p):
             model = eqx.combine(p, static)
             return jnp.mean(losses(model, q, v, times, integrator, scale_q, scale_v))
 
-        loss, grads = eqx.filter_value_and_grad(loss_fn)(params)
+        return eqx.filter_value_and_grad(loss_fn)(params)
+
+    def step(params, static, opt_state, guard, step_number, q, v, times, scale_q, scale_v, levels=None):
+        loss, grads = value_and_grad(params, static, q, v, times, scale_q, scale_v, levels)
         grad_norm = optax.tree.norm(grads)
         finite = jnp.isfinite(loss) & jnp.isfinite(grad_norm)
         updates, new_opt_state = optimizer.update(grads, opt_state, params)
@@ -368,9 +421,39 @@ def make_step(optimizer: optax.GradientTransformation, integrator: Integrator, s
         )
         return keep(new_params, params), keep(new_opt_state, opt_state), new_guard, loss, grad_norm
 
-    if seeds > 1:
-        step = eqx.filter_vmap(step, in_axes=(0, 0, 0, 0, None, 0, 0, None, None, None))
+    if seeds > 1:  # one substep schedule for all seeds (group_levels takes the hardest over seeds)
+        step = eqx.filter_vmap(step, in_axes=(0, 0, 0, 0, None, 0, 0, None, None, None, None))
     return eqx.filter_jit(step)
+
+
+def _per_window_value_and_grad(losses: Callable, integrator: Integrator, params, static, q, v, times, scale_q, scale_v, levels):
+    """Mean window loss and its gradient for a per-window RK4 schedule: the sorted batch in groups,
+    each integrated with the substeps of its level. The choice of substeps (``lax.switch``) is made
+    outside the differentiation, one group at a time, so each group stores only the stages of the
+    substeps it takes (a switch inside the loss would keep residuals for every branch)."""
+    batch = q.shape[0]
+    groups = integrator.group_count(batch)
+    split = lambda x: x.reshape((groups, batch // groups) + x.shape[1:])  # noqa: E731
+
+    def branch(substeps: int):
+        plain = integrator.with_substeps(substeps)
+
+        def group_sum(p, q_group, v_group):
+            return jnp.sum(losses(eqx.combine(p, static), q_group, v_group, times, plain, scale_q, scale_v))
+
+        value_and_grad = eqx.filter_value_and_grad(group_sum)
+        return lambda p, q_group, v_group: value_and_grad(p, q_group, v_group)
+
+    branches = [branch(k) for k in integrator.substep_choices]
+
+    def accumulate(total, group):
+        level, q_group, v_group = group
+        value, grads = jax.lax.switch(level, branches, params, q_group, v_group)
+        return jax.tree_util.tree_map(jnp.add, total, (value, grads)), None
+
+    zero = (jnp.zeros((), q.dtype), jax.tree_util.tree_map(jnp.zeros_like, params))
+    (total, grads), _ = jax.lax.scan(accumulate, zero, (jnp.asarray(levels), split(q), split(v)))
+    return total / batch, jax.tree_util.tree_map(lambda g: g / batch, grads)
 
 
 def training_step(config: TrainConfig, integrator: Integrator):
@@ -615,11 +698,12 @@ def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: b
         reported_faults = int(np.max(np.asarray(guard.faults)))
         try:
             for step in range(start, stop):
-                index = jnp.asarray(order_by_difficulty(np.stack([batch_indices(s, step, windows.count, config.batch) for s in seed_list]), difficulty))
-                if config.seeds == 1:
-                    index = index[0]
+                ordered = order_by_difficulty(np.stack([batch_indices(s, step, windows.count, config.batch) for s in seed_list]), difficulty)
+                levels = group_levels(ordered, difficulty, integrator)
+                index = jnp.asarray(ordered[0] if config.seeds == 1 else ordered)
                 new_params, new_opt_state, new_guard, loss, grad_norm = step_fn(
-                    state[1], static, state[2], state[3], jnp.asarray(step, jnp.int32), window_q[index], window_v[index], times, scale_q, scale_v
+                    state[1], static, state[2], state[3], jnp.asarray(step, jnp.int32), window_q[index], window_v[index], times, scale_q, scale_v,
+                    None if levels is None else jnp.asarray(levels),
                 )
                 state = (step + 1, new_params, new_opt_state, new_guard)  # an interrupt sees the old or the new state, never a mix
                 done = step + 1
