@@ -15,7 +15,7 @@ search picks, this prints:
 - the achieved GFLOP/s of the step against the matrix-multiply peak measured in the same process;
 - with ``--loop``, the time outside the compiled step: ``mdann.train`` on the same data for
   ``--loop-steps`` steps (its per-step time, batches, logging and progress bar included) against the
-  compiled step alone.
+  same steps of the same compiled step in a bare loop (same seed, so the same batches and parameters).
 
     python benchmarks/roofline.py [--systems coupled-pendulum double-pendulum] [--models clnn mdann]
         [--data DIR ...] [--run RUN] [--repeats 5] [--loop] [--no-record]
@@ -46,7 +46,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5, help="training steps timed per model (default 5)")
     parser.add_argument("--evaluations", type=int, default=100, help="evaluations per compiled timing loop (default 100)")
     parser.add_argument("--loop", action="store_true", help="also time mdann.train end to end (the loop around the step)")
-    parser.add_argument("--loop-steps", type=int, default=30)
+    parser.add_argument("--loop-steps", type=int, default=60, help="steps of each loop timing (default 60; the final checkpoint is among them)")
     parser.add_argument("--no-record", action="store_true")
     args = parser.parse_args()
     if args.run and (not args.data or len(args.data) != 1):
@@ -64,7 +64,7 @@ def main() -> None:
     from mdann.rollout import _BatchedModel, step_counts
     from mdann.train import (
         Guard, TrainConfig, batch_indices, build_model, build_optimizer, choose_integrator, group_levels, init_optimizer_state,
-        load_run, loss_scales, make_step, make_windows, order_by_difficulty, train, window_difficulty,
+        load_run, loss_scales, make_step, make_windows, order_by_difficulty, train, training_step, window_difficulty,
     )
 
     def flops(function, *operands) -> float:
@@ -86,6 +86,43 @@ def main() -> None:
         out, pull = eqx.filter_vjp(lambda m, q, v: m(0.0, (q, v))[1], model, q, v)
         return pull(out)[1]
 
+    def loop_overhead(config, dataset, windows, integrator, difficulty) -> str:
+        """``mdann.train`` for ``--loop-steps`` steps against the same steps (same seed, batches and
+        so the same parameters at every step) of its compiled step in a bare loop over batches
+        gathered beforehand, alternated twice; both exclude the first step (compilation)."""
+        loop_config = dataclasses.replace(config, steps=args.loop_steps, log_every=10, checkpoint_every=10**6)
+        step = training_step(loop_config, integrator)
+        model = build_model(loop_config, dataset)
+        params, static = eqx.partition(model, trainable_mask(model))
+        opt_state = init_optimizer_state(build_optimizer(loop_config), params, 1)
+        batches = []
+        for k in range(loop_config.steps):
+            index = order_by_difficulty(batch_indices(loop_config.seed, k, windows.count, loop_config.batch), difficulty)
+            levels = group_levels(index, difficulty, integrator)
+            batches.append((jnp.asarray(windows.q[index], jnp.float32), jnp.asarray(windows.v[index], jnp.float32),
+                            None if levels is None else jnp.asarray(levels)))
+        times32 = jnp.asarray(windows.times, jnp.float32)
+        scale_q, scale_v = (jnp.asarray(x, jnp.float32) for x in loss_scales(dataset.train.q, dataset.train.v, loop_config.loss_scale))
+
+        def bare() -> float:
+            state = (params, opt_state, Guard.fresh(1, jnp.float32))
+            for k, (q, v, levels) in enumerate(batches):
+                if k == 1:
+                    jax.block_until_ready(state)
+                    started = time.perf_counter()
+                out = step(*state[:1], static, *state[1:], jnp.asarray(k, jnp.int32), q, v, times32, scale_q, scale_v, levels)
+                state = out[:3]
+            jax.block_until_ready(state)
+            return (time.perf_counter() - started) / (len(batches) - 1)
+
+        def through_train() -> float:
+            with tempfile.TemporaryDirectory() as run_dir:
+                return train(dataset, loop_config, run_dir, report=lambda _: None, progress=True).summary["seconds_per_step"]
+
+        pairs = [(bare(), through_train()) for _ in range(2)]
+        inner, outer = float(np.median([a for a, _ in pairs])), float(np.median([b for _, b in pairs]))
+        return f"{1e3 * outer:.0f} vs {1e3 * inner:.0f} ms ({100 * (outer / inner - 1):+.1f} %)"
+
     square = jnp.ones((2048, 2048), jnp.float32)
     matmul = jax.jit(lambda x: x @ x)
     jax.block_until_ready(matmul(square))
@@ -103,7 +140,7 @@ def main() -> None:
 
         lines = [
             "| system | model | integrator | group | evaluations fwd / again / pulled back | GFLOP eval / eval+VJP | "
-            "µs eval / eval+VJP | compute ms | step ms | rest ms | step GFLOP/s (% of peak) | outside the step |",
+            "µs eval / eval+VJP | compute ms | step ms | rest ms | step GFLOP/s (% of peak) | mdann.train vs bare loop, per step |",
             "|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for dataset in datasets:
@@ -176,11 +213,8 @@ def main() -> None:
                 rate = work / step_seconds / 1e9
 
                 outside = ""
-                if args.loop and not args.run:  # the same (untrained, same seed) model through mdann.train
-                    loop_config = dataclasses.replace(config, steps=args.loop_steps, log_every=10, checkpoint_every=10**6)
-                    with tempfile.TemporaryDirectory() as run_dir:
-                        per_step = train(dataset, loop_config, run_dir, report=lambda _: None, progress=True).summary["seconds_per_step"]
-                    outside = f"{per_step * 1e3:.0f} ms/step in mdann.train ({100 * (per_step / step_seconds - 1):+.0f} %)"
+                if args.loop and not args.run:
+                    outside = loop_overhead(config, dataset, windows, integrator, difficulty)
 
                 lines.append(
                     f"| {system_name} | {model_name} | {integrator.describe()} | {group} | {evaluations:.0f} / {again:.0f} / {evaluations:.0f} | "

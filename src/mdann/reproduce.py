@@ -42,10 +42,10 @@ INTEGRATOR_FILE = "training_integrator.json"
 # Seconds per training step at batch 200, measured (benchmarks/RESULTS.md); used only to order the
 # trainings (longest first) and to estimate the remaining time.
 _STEP_SECONDS = {
-    ("coupled-pendulum", "node"): 0.047,
-    ("coupled-pendulum", "mechanics-nn"): 0.076,
-    ("coupled-pendulum", "clnn"): 0.097,
-    ("coupled-pendulum", "mdann"): 0.48,
+    ("coupled-pendulum", "node"): 0.040,  # RK4 steps as a scan (2026-12-16; before: 0.047, 0.076, 0.097, 0.48)
+    ("coupled-pendulum", "mechanics-nn"): 0.078,
+    ("coupled-pendulum", "clnn"): 0.070,
+    ("coupled-pendulum", "mdann"): 0.28,
     ("double-pendulum", "node"): 0.055,
     ("double-pendulum", "mechanics-nn"): 0.078,
     ("double-pendulum", "clnn"): 0.36,
