@@ -81,7 +81,7 @@ PRESETS = {
         "smoke", "pipeline check: 10 training / 5 test trajectories, 20 steps of 50 windows", 10, 5, 20, batch=50,
         mast_units=(1, 2), learned_mast_units=(), control_steps=(10, 10),  # learned control: tests/test_mast.py
     ),
-    "quick": Preset("quick", "the paper's data, 150 optimizer steps (minutes per experiment)", 100, 100, 150, control_steps=(300, 800)),
+    "quick": Preset("quick", "the paper's data, 400 optimizer steps (minutes per experiment)", 100, 100, 400, control_steps=(300, 800)),
     "paper": Preset(
         "paper", "the full SPEC protocol: 100 / 100 trajectories, 8000 steps of 200 windows", 100, 100, 8000, tight_evaluation=True,
     ),
