@@ -154,6 +154,32 @@ def test_a_per_window_training_step_is_the_mean_of_its_groups(tiny_datasets):
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)  # the updated parameters
 
 
+def test_a_two_part_step_equals_the_one_part_step_on_any_number_of_cores(tiny_datasets, monkeypatch):
+    """The hardest group and the others as two compiled parts (two threads on two cores) against the
+    one-program step, float64; on one core the same two parts run one after the other."""
+    _, double = tiny_datasets["double"]
+    windows = make_windows(double.train.q, double.train.v, double.train.t, 5)
+    scales = [jnp.asarray(x) for x in loss_scales(double.train.q, double.train.v, "std")]
+    grouped = Integrator("dopri5", rtol=1e-4, atol=1e-6, groups=4)
+    difficulty = window_difficulty(double, windows, grouped)
+    index = order_by_difficulty(np.arange(windows.count), difficulty)
+    config = TrainConfig(model="mdann", options={"width": 8}, steps=10, batch=16, dtype="float64")
+    model = build_model(config, double)
+    params, static = eqx.partition(model, models.trainable_mask(model))
+    optimizer = build_optimizer(config)
+    step = make_step(optimizer, grouped)
+    arguments = (params, static, optimizer.init(params), Guard.fresh(1, jnp.float64), jnp.asarray(0),
+                 jnp.asarray(windows.q[index]), jnp.asarray(windows.v[index]), jnp.asarray(windows.times), *scales)
+    one_part, two_parts = step.whole(*arguments), step(*arguments)
+    np.testing.assert_allclose(two_parts[3], one_part[3], rtol=1e-12)  # the loss
+    for a, b in zip(jax.tree_util.tree_leaves(two_parts[:2]), jax.tree_util.tree_leaves(one_part[:2])):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)  # parameters and optimizer state after the update
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0})
+    one_core = step(*arguments)
+    for a, b in zip(jax.tree_util.tree_leaves(one_core), jax.tree_util.tree_leaves(two_parts)):
+        np.testing.assert_array_equal(a, b)  # bit for bit: the result does not depend on the cores
+
+
 def mean_window_loss(model, dataset, config):
     windows = make_windows(dataset.train.q, dataset.train.v, dataset.train.t, config.window)
     scales = loss_scales(dataset.train.q, dataset.train.v, config.loss_scale)

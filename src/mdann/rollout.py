@@ -163,9 +163,11 @@ def _fixed_step_solve(model: Any, z0: Any, ts: Array, substeps: int) -> Any:
     Diffrax solver steps: reverse-mode differentiation stores every stage instead of recomputing the
     steps as a checkpointed solver loop does; for the few steps of a training window memory is cheap."""
     solver, terms = ClassicalRK4(), diffrax.ODETerm(model)
-    fine = jnp.linspace(ts[0], ts[-1], (ts.shape[0] - 1) * substeps + 1)
-    starts, ends = fine[:-1].reshape(-1, substeps), fine[1:].reshape(-1, substeps)
-    state = solver.init(terms, fine[0], fine[1], z0, None)
+    fractions = jnp.arange(substeps + 1, dtype=ts.dtype) / substeps
+    nodes = ts[:-1, None] + jnp.diff(ts)[:, None] * fractions[None, :]  # (intervals, substeps + 1)
+    nodes = nodes.at[:, -1].set(ts[1:])  # every interval ends exactly on the grid
+    starts, ends = nodes[:, :-1], nodes[:, 1:]
+    state = solver.init(terms, ts[0], nodes[0, 1], z0, None)
 
     def substep(z, times):
         z_next, _, _, _, _ = solver.step(terms, times[0], times[1], z, None, state, made_jump=False)

@@ -8,6 +8,7 @@ the optimizer state; no pickle), ``history.jsonl`` (one JSON object per logged s
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import functools
 import io
@@ -413,8 +414,7 @@ def make_step(optimizer: optax.GradientTransformation, integrator: Integrator, s
 
         return eqx.filter_value_and_grad(loss_fn)(params)
 
-    def step(params, static, opt_state, guard, step_number, q, v, times, scale_q, scale_v, levels=None):
-        loss, grads = value_and_grad(params, static, q, v, times, scale_q, scale_v, levels)
+    def update(params, opt_state, guard, step_number, loss, grads):
         grad_norm = optax.tree.norm(grads)
         finite = jnp.isfinite(loss) & jnp.isfinite(grad_norm)
         updates, new_opt_state = optimizer.update(grads, opt_state, params)
@@ -428,9 +428,69 @@ def make_step(optimizer: optax.GradientTransformation, integrator: Integrator, s
         )
         return keep(new_params, params), keep(new_opt_state, opt_state), new_guard, loss, grad_norm
 
+    def step(params, static, opt_state, guard, step_number, q, v, times, scale_q, scale_v, levels=None):
+        loss, grads = value_and_grad(params, static, q, v, times, scale_q, scale_v, levels)
+        return update(params, opt_state, guard, step_number, loss, grads)
+
+    if integrator.adaptive and integrator.groups > 1 and seeds == 1:
+        return TwoPartStep(losses, integrator, eqx.filter_jit(step), eqx.filter_jit(update))
     if seeds > 1:  # one substep schedule for all seeds (group_levels takes the hardest over seeds)
         step = eqx.filter_vmap(step, in_axes=(0, 0, 0, 0, None, 0, 0, None, None, None, None))
     return eqx.filter_jit(step)
+
+
+_PART_POOL = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="mdann-step")
+
+
+def _part_loss_and_grad(losses: Callable, integrator: Integrator, params, static, q, v, times, scale_q, scale_v):
+    """Summed window loss of a part of a batch and its gradient."""
+    def total(p):
+        return jnp.sum(losses(eqx.combine(p, static), q, v, times, integrator, scale_q, scale_v))
+
+    return eqx.filter_value_and_grad(total)(params)
+
+
+_compiled_part = eqx.filter_jit(_part_loss_and_grad)
+
+
+class TwoPartStep:
+    """The training step of an adaptive solver whose batch is sorted into difficulty groups, as
+    two compiled parts that run at once on two threads when the process may use two cores: the
+    hardest group alone, and the other groups (on the double pendulum they take about as many
+    solver steps as each other). XLA:CPU runs each program on its calling thread with little
+    parallelism inside it at these sizes; two programs on two threads use both cores (an MDANN
+    step at step 600: 475 -> 223 ms, benchmarks/RESULTS.md). The parts' losses and gradients are
+    added in a fixed order, so the result does not depend on the number of cores, and the update
+    (clipping, AdamW, the non-finite guard) is the same compiled function as the one-part step's.
+    Call it like :func:`make_step`'s result."""
+
+    def __init__(self, losses: Callable, integrator: Integrator, whole: Callable, update: Callable):
+        self.losses, self.integrator, self.whole, self.update = losses, integrator, whole, update
+
+    def __call__(self, params, static, opt_state, guard, step_number, q, v, times, scale_q, scale_v, levels=None):
+        batch = q.shape[0]
+        groups = self.integrator.group_count(batch)
+        if groups == 1:
+            return self.whole(params, static, opt_state, guard, step_number, q, v, times, scale_q, scale_v, levels)
+        split = batch - batch // groups
+        easy = dataclasses.replace(self.integrator, groups=groups - 1)
+        hard = dataclasses.replace(self.integrator, groups=1)
+        arguments = (times, scale_q, scale_v)
+        if len(os.sched_getaffinity(0)) > 1:
+            pending = _PART_POOL.submit(_compiled_part, self.losses, hard, params, static, q[split:], v[split:], *arguments)
+            easy_part = _compiled_part(self.losses, easy, params, static, q[:split], v[:split], *arguments)
+            hard_part = pending.result()
+        else:
+            easy_part = _compiled_part(self.losses, easy, params, static, q[:split], v[:split], *arguments)
+            hard_part = _compiled_part(self.losses, hard, params, static, q[split:], v[split:], *arguments)
+        loss, grads = _combine_parts(easy_part, hard_part, batch)
+        return self.update(params, opt_state, guard, step_number, loss, grads)
+
+
+@eqx.filter_jit
+def _combine_parts(first, second, batch: int):
+    """The mean loss and gradient of a batch from its two parts' sums (in this order)."""
+    return jax.tree_util.tree_map(lambda a, b: (a + b) / batch, first, second)
 
 
 def _per_window_value_and_grad(losses: Callable, integrator: Integrator, params, static, q, v, times, scale_q, scale_v, levels):
