@@ -170,14 +170,17 @@ def test_a_two_part_step_equals_the_one_part_step_on_any_number_of_cores(tiny_da
     step = make_step(optimizer, grouped)
     arguments = (params, static, optimizer.init(params), Guard.fresh(1, jnp.float64), jnp.asarray(0),
                  jnp.asarray(windows.q[index]), jnp.asarray(windows.v[index]), jnp.asarray(windows.times), *scales)
-    one_part, two_parts = step.whole(*arguments), step(*arguments)
+    traced = step(*arguments)  # the first call traces the two parts one after the other
+    two_parts = step(*arguments)  # on two threads where this process has two cores
+    one_part = step.whole(*arguments)
     np.testing.assert_allclose(two_parts[3], one_part[3], rtol=1e-12)  # the loss
     for a, b in zip(jax.tree_util.tree_leaves(two_parts[:2]), jax.tree_util.tree_leaves(one_part[:2])):
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)  # parameters and optimizer state after the update
     monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0})
     one_core = step(*arguments)
-    for a, b in zip(jax.tree_util.tree_leaves(one_core), jax.tree_util.tree_leaves(two_parts)):
+    for a, b, c in zip(jax.tree_util.tree_leaves(one_core), jax.tree_util.tree_leaves(two_parts), jax.tree_util.tree_leaves(traced)):
         np.testing.assert_array_equal(a, b)  # bit for bit: the result does not depend on the cores
+        np.testing.assert_array_equal(a, c)
 
 
 def mean_window_loss(model, dataset, config):

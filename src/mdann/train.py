@@ -466,6 +466,9 @@ class TwoPartStep:
 
     def __init__(self, losses: Callable, integrator: Integrator, whole: Callable, update: Callable):
         self.losses, self.integrator, self.whole, self.update = losses, integrator, whole, update
+        # the kinds of arguments whose parts have been traced, each with its static part kept alive so
+        # that its id is not reused: JAX must not trace the two parts on two threads at once
+        self._traced: dict[tuple, Any] = {}
 
     def __call__(self, params, static, opt_state, guard, step_number, q, v, times, scale_q, scale_v, levels=None):
         batch = q.shape[0]
@@ -476,13 +479,16 @@ class TwoPartStep:
         easy = dataclasses.replace(self.integrator, groups=groups - 1)
         hard = dataclasses.replace(self.integrator, groups=1)
         arguments = (times, scale_q, scale_v)
-        if len(os.sched_getaffinity(0)) > 1:
+        leaves, structure = jax.tree_util.tree_flatten(params)
+        key = (id(static), structure, tuple((leaf.shape, leaf.dtype) for leaf in leaves), q.shape, q.dtype, times.shape)
+        if key in self._traced and len(os.sched_getaffinity(0)) > 1:
             pending = _PART_POOL.submit(_compiled_part, self.losses, hard, params, static, q[split:], v[split:], *arguments)
             easy_part = _compiled_part(self.losses, easy, params, static, q[:split], v[:split], *arguments)
             hard_part = pending.result()
         else:
             easy_part = _compiled_part(self.losses, easy, params, static, q[:split], v[:split], *arguments)
             hard_part = _compiled_part(self.losses, hard, params, static, q[split:], v[split:], *arguments)
+            self._traced[key] = static  # the first call of a kind traces both parts here, one after the other
         loss, grads = _combine_parts(easy_part, hard_part, batch)
         return self.update(params, opt_state, guard, step_number, loss, grads)
 
