@@ -442,6 +442,11 @@ def make_step(optimizer: optax.GradientTransformation, integrator: Integrator, s
 _PART_POOL = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="mdann-step")
 
 
+def _usable_cores() -> int:
+    """Cores this process may run on (its affinity where the platform has one)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
 def _part_loss_and_grad(losses: Callable, integrator: Integrator, params, static, q, v, times, scale_q, scale_v):
     """Summed window loss of a part of a batch and its gradient."""
     def total(p):
@@ -459,7 +464,7 @@ class TwoPartStep:
     hardest group alone, and the other groups (on the double pendulum they take about as many
     solver steps as each other). XLA:CPU runs each program on its calling thread with little
     parallelism inside it at these sizes; two programs on two threads use both cores (an MDANN
-    step at step 600: 475 -> 223 ms, benchmarks/RESULTS.md). The parts' losses and gradients are
+    double-pendulum step at step 600: 411 -> 221 ms, benchmarks/RESULTS.md). The parts' losses and gradients are
     added in a fixed order, so the result does not depend on the number of cores, and the update
     (clipping, AdamW, the non-finite guard) is the same compiled function as the one-part step's.
     Call it like :func:`make_step`'s result."""
@@ -481,7 +486,7 @@ class TwoPartStep:
         arguments = (times, scale_q, scale_v)
         leaves, structure = jax.tree_util.tree_flatten(params)
         key = (id(static), structure, tuple((leaf.shape, leaf.dtype) for leaf in leaves), q.shape, q.dtype, times.shape)
-        if key in self._traced and len(os.sched_getaffinity(0)) > 1:
+        if key in self._traced and _usable_cores() > 1:
             pending = _PART_POOL.submit(_compiled_part, self.losses, hard, params, static, q[split:], v[split:], *arguments)
             easy_part = _compiled_part(self.losses, easy, params, static, q[:split], v[:split], *arguments)
             hard_part = pending.result()
