@@ -32,9 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from _record import append_result, median_seconds
-
-NEW_STAGES = {"dopri5": 6, "tsit5": 6, "bosh3": 3, "dopri8": 12}  # stage evaluations per step (first-same-as-last)
+from _record import append_result, forward_evaluations, median_seconds
 
 
 def main() -> None:
@@ -61,7 +59,7 @@ def main() -> None:
 
     from mdann import data, systems
     from mdann.models import cast_floating, trainable_mask
-    from mdann.rollout import _BatchedModel, step_counts
+    from mdann.rollout import _BatchedModel
     from mdann.train import (
         Guard, TrainConfig, batch_indices, build_model, build_optimizer, choose_integrator, group_levels, init_optimizer_state,
         load_run, loss_scales, make_step, make_windows, order_by_difficulty, train, training_step, window_difficulty,
@@ -187,20 +185,10 @@ def main() -> None:
                     samples.append(time.perf_counter() - started)
                 step_seconds = float(np.median(samples))
 
-                counted = eqx.filter_jit(lambda m, q, v, chosen: step_counts(m, q, v, times, chosen, shared=True))
-                intervals = windows.times.size - 1
                 forward_counts = []
                 for k in range(1, args.repeats + 1):
                     index, levels = batch(k)
-                    if not integrator.adaptive:
-                        choices = [integrator.substep_choices[int(level)] for level in levels] if levels is not None else [integrator.substeps] * groups
-                        forward_counts.append(sum(4 * intervals * substeps for substeps in choices))
-                    else:
-                        alone = dataclasses.replace(integrator, groups=1)
-                        forward_counts.append(sum(
-                            NEW_STAGES[integrator.method] * int(counted(model, window_q[rows, 0], window_v[rows, 0], alone)) + 1
-                            for rows in np.split(index, groups)
-                        ))
+                    forward_counts.append(forward_evaluations(model, window_q[index, 0], window_v[index, 0], times, integrator, levels))
                 evaluations = float(np.mean(forward_counts))
                 again = evaluations if integrator.adaptive else 0.0
 

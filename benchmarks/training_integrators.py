@@ -23,9 +23,7 @@ import time
 
 import numpy as np
 
-from _record import append_result
-
-NEW_STAGES = {"dopri5": 6, "tsit5": 6, "bosh3": 3, "dopri8": 12}  # stage evaluations per step (first-same-as-last)
+from _record import append_result, forward_evaluations
 
 
 def main() -> None:
@@ -53,7 +51,7 @@ def main() -> None:
     jax.config.update("jax_enable_x64", True)
     from mdann import data
     from mdann.models import trainable_mask
-    from mdann.rollout import Integrator, step_counts
+    from mdann.rollout import Integrator
     from mdann.train import (
         PER_WINDOW_DEFAULT, Guard, TrainConfig, batch_indices, build_optimizer, group_levels,
         init_optimizer_state, integrator_floor, load_run, loss_scales, make_step, make_windows, order_by_difficulty,
@@ -100,23 +98,11 @@ def main() -> None:
         return time.perf_counter() - started, float(out[3])
 
     model32 = eqx.combine(params, static)
-    counted = eqx.filter_jit(lambda integrator, q, v: step_counts(model32, q, v, times, integrator, shared=True))
 
     def stage_evaluations(name: str, k: int) -> float:
-        """Group-sized evaluations of the model per training step, in the forward pass: a fixed
-        schedule's 4 stages per substep; an adaptive solver's new stages per step (accepted and
-        rejected) over each group's own step sequence, plus the first. Each is pulled back once; an
-        adaptive solve's backward pass evaluates each again."""
         integrator, _, difficulty, _ = prepared[name]
         index = order_by_difficulty(batch_indices(config.seed, header["step"] + k, windows.count, config.batch), difficulty)
-        if integrator.per_window:
-            levels = group_levels(index, difficulty, integrator)
-            return float(sum(4 * (windows.times.size - 1) * integrator.substep_choices[level] for level in levels))
-        total = 0.0
-        for rows in np.split(index, integrator.group_count(index.size)):
-            steps = int(counted(dataclasses.replace(integrator, groups=1), window_q[rows, 0], window_v[rows, 0]))
-            total += NEW_STAGES[integrator.method] * steps + 1
-        return total
+        return forward_evaluations(model32, window_q[index, 0], window_v[index, 0], times, integrator, group_levels(index, difficulty, integrator))
 
     compile_seconds = {name: run(name, 0)[0] for name in prepared}
     samples: dict[str, list[float]] = {name: [] for name in prepared}
