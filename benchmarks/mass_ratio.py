@@ -1,33 +1,39 @@
-"""Accuracy analysis: how strongly the coupled pendulum's training windows pin the heavy-to-light mass ratio.
+"""Accuracy analysis: how strongly the coupled pendulum's training windows pin the light-to-heavy mass ratio.
 
 A constrained Lagrangian model with a free potential can absorb each bob's gravity m_i g z_i into its
 potential, so of the masses only their ratios through the spring coupling are identifiable. This script
 takes the *true* coupled pendulum with the two light bobs (and, to keep their own motion exact, the
-springs) made r times heavier — CoupledPendulum(masses=(100, r, r), k=10 r): the light bobs move exactly
-as before for the same spring extension, but the 100 kg bob feels r times the spring force — and reports
+springs) made ρ times heavier — CoupledPendulum(masses=(100, ρ, ρ), k=10 ρ): the light bobs move exactly
+as before for the same spring extension, but the 100 kg bob feels ρ times the spring force. For each ρ
+it reports, with nothing trained:
 
-- the training loss of SPEC §5 (scaled MSE of (q, v) over every 5-sample window of the training data,
-  through the training integrator, float64): how much the training objective penalizes the wrong ratio;
+- the training loss of SPEC §5 (scaled MSE of (q, v), RK4 at the sample step, float64) averaged over
+  every window of W samples of the training data, for several W, and its excess over the truth's;
 - MSE_q and MSE_E over the 15 s test rollouts (as `mdann evaluate`): what that ratio costs at test time;
+- the ratio error at which MSE_E crosses given targets (the paper's Table 1 values), interpolated
+  log-log between the two ratios that bracket each.
 
-for several r, beside the same window loss of trained runs of the reproduction (their learned ratio
-m_light / m_heavy is printed by `mdann evaluate`; the true one is 0.01, i.e. r = 1).
+Trained runs (`--runs`) are scored the same way: their window loss at each W is the level the excess
+must exceed for the loss to see the ratio.
 
-    python benchmarks/mass_ratio.py results/paper clnn mdann [--window 25]
+    python benchmarks/mass_ratio.py --data DIR [--runs RUN ...] [--json-out FILE]
 
-Prints one table (no file is written: this backs the discussion in results/paper/notes.md).
+DIR is a coupled-pendulum dataset (`mdann simulate coupled-pendulum`, add `--param planar=true` for the
+planar variant). Prints markdown tables; `--json-out` also writes every number.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
 from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
 
-from mdann import runtime
-from mdann.data import load_dataset
+from mdann import _io, runtime
+from mdann.data import Dataset, load_dataset
 from mdann.metrics import evaluate
 from mdann.models import ConstrainedLagrangian, true_dynamics
 from mdann.models.base import cast_floating
@@ -35,56 +41,116 @@ from mdann.rollout import Integrator
 from mdann.systems import CoupledPendulum
 from mdann.train import _compiled_window_losses, load_run, loss_scales, make_windows
 
-SETTING = "coupled-pendulum"
-RATIOS = (1.0, 2.0, 4.0, 5.8, 7.0, 10.0)
+RELATIVE_RATIOS = (1.0, 1.001, 1.003, 1.01, 1.03, 1.1, 1.25, 1.5, 2.0, 5.8)
+WINDOWS = (5, 25, 100, 500)
+PAPER_TARGETS = {"paper CLNN": 2.49, "paper MDANN": 2.59e-2}
+TRAINING_INTEGRATOR = Integrator("rk4", substeps=1)
 
 
-def mean_window_loss(model, dataset, integrator: Integrator, window: int, *, chunk: int = 1000) -> float:
+def mean_window_loss(model, dataset: Dataset, window: int, *, samples_per_chunk: int = 50_000) -> float:
     """SPEC §5's training loss of ``model`` averaged over every window of ``window`` samples of the
     training split (float64; SPEC's window is 5 samples)."""
     train = dataset.train
     windows = make_windows(train.q, train.v, train.t, window)
     scale_q, scale_v = (jnp.asarray(s) for s in loss_scales(train.q, train.v, "std"))
     model = cast_floating(model, jnp.float64)
+    chunk = max(1, samples_per_chunk // window)
     losses = [
         np.asarray(_compiled_window_losses(model, jnp.asarray(windows.q[i : i + chunk]), jnp.asarray(windows.v[i : i + chunk]),
-                                           jnp.asarray(windows.times), integrator, scale_q, scale_v))
+                                           jnp.asarray(windows.times), TRAINING_INTEGRATOR, scale_q, scale_v))
         for i in range(0, windows.count, chunk)
     ]
     return float(np.concatenate(losses).mean())
 
 
-def test_errors(model, dataset) -> tuple[float, float, float]:
-    """(MSE_q, MSE_E, MSE_E over the first 5 s), means over the test trajectories, as `mdann evaluate`."""
+def ratio_family(dataset: Dataset, relative: float) -> CoupledPendulum:
+    """The true coupled pendulum with every light bob ``relative`` times heavier and the springs as
+    much stiffer (the light bobs' motion unchanged, the heavy bob's spring force scaled)."""
+    parameters = dict(dataset.system.parameters())
+    masses = np.asarray(parameters.pop("masses"))
+    heavy = int(np.argmax(masses))
+    scaled = np.where(np.arange(masses.size) == heavy, masses, masses * relative)
+    parameters["k"] = parameters["k"] * relative
+    return CoupledPendulum(masses=tuple(scaled.tolist()), **parameters)
+
+
+def score(model, dataset: Dataset, windows: tuple[int, ...]) -> dict:
     metrics, _ = evaluate(model, dataset)
-    return metrics["mse_q"]["mean"], metrics["mse_e"]["mean"], metrics["mse_e_5s"]["mean"]
+    return {
+        "window_loss": {str(w): mean_window_loss(model, dataset, w) for w in windows},
+        "mse_q": metrics["mse_q"]["mean"],
+        "mse_e": metrics["mse_e"]["mean"],
+        "mse_e_median": float(np.median(metrics["per_trajectory"]["mse_e"])),
+        "mse_e_5s": metrics["mse_e_5s"]["mean"],
+    }
+
+
+def crossing(relative: list[float], mse_e: list[float], target: float) -> float | None:
+    """The ratio error ρ − 1 at which MSE_E reaches ``target`` (log-log interpolation between the two
+    tabulated ratios that bracket it); 0 when even the smallest tabulated error exceeds it, None when
+    none reaches it."""
+    points = [(r - 1.0, m) for r, m in zip(relative, mse_e) if r > 1.0]
+    if points[0][1] >= target:
+        return 0.0
+    for (e0, m0), (e1, m1) in zip(points, points[1:]):
+        if m0 < target <= m1:
+            fraction = (math.log(target) - math.log(m0)) / (math.log(m1) - math.log(m0))
+            return math.exp(math.log(e0) + fraction * (math.log(e1) - math.log(e0)))
+    return None
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("out", type=Path, help="a reproduction directory holding data/coupled-pendulum")
-    parser.add_argument("models", nargs="*", help="trained methods of runs/coupled-pendulum to score the same way")
-    parser.add_argument("--window", type=int, default=5, help="samples per training window (SPEC: 5); longer ones weigh the ratio more")
+    parser.add_argument("--data", type=Path, required=True, help="a coupled-pendulum dataset directory")
+    parser.add_argument("--runs", type=Path, nargs="*", default=[], help="trained run directories on that dataset")
+    parser.add_argument("--windows", type=int, nargs="+", default=list(WINDOWS), help="window lengths in samples (SPEC: 5)")
+    parser.add_argument("--json-out", type=Path, help="also write every number to this JSON file")
     args = parser.parse_args()
     runtime.configure()
-    dataset = load_dataset(args.out / "data" / SETTING)
+    dataset = load_dataset(args.data)
+    windows = tuple(args.windows)
     truth = dataset.system
-    heavy, light, k = float(truth.mass[0]), float(truth.mass[1]), float(truth.stiffness)
-    integrator = Integrator("rk4", substeps=1)
-    print(f"coupled pendulum, true masses {np.asarray(truth.mass).tolist()}, k = {k:g}; window loss through {integrator.describe()}, windows of {args.window} samples\n")
-    print("| model | m_light / m_heavy | mean window loss | MSE_q (m²) | MSE_E (J²) | MSE_E first 5 s (J²) |")
-    print("|---|---|---|---|---|---|")
-    for r in RATIOS:
-        system = CoupledPendulum(masses=(heavy, light * r, light * r), k=k * r)
-        model = true_dynamics(system)
-        print(f"| true structure, light bobs ×{r:g} | {light * r / heavy:.3g} | {mean_window_loss(model, dataset, integrator, args.window):.2e} | "
-              + " | ".join(f"{x:.3g}" for x in test_errors(model, dataset)) + " |")
-    for name in args.models:
-        model, _ = load_run(args.out / "runs" / SETTING / name, dataset)
-        masses = np.asarray(model.mass()) if isinstance(model, ConstrainedLagrangian) else None
-        ratio = f"{float(masses[1] / masses[0]):.3g}" if masses is not None and masses.ndim == 1 else "—"
-        print(f"| trained {name} | {ratio} | {mean_window_loss(model, dataset, integrator, args.window):.2e} | "
-              + " | ".join(f"{x:.3g}" for x in test_errors(model, dataset)) + " |")
+    masses = np.asarray(truth.mass)
+    true_ratio = float(np.min(masses) / np.max(masses))
+    print(f"coupled pendulum {truth.parameters()}; window loss through {TRAINING_INTEGRATOR.describe()}, float64\n")
+
+    rows = []
+    for relative in RELATIVE_RATIOS:
+        rows.append({"relative_ratio": relative, "ratio": true_ratio * relative, **score(true_dynamics(ratio_family(dataset, relative)), dataset, windows)})
+    trained = []
+    for run in args.runs:
+        model, header = load_run(run, dataset)
+        learned = np.asarray(model.mass()) if isinstance(model, ConstrainedLagrangian) else None
+        ratio = float(np.min(learned) / np.max(learned)) if learned is not None and learned.ndim == 1 else None
+        trained.append({"run": str(run), "model": header["config"]["model"], "step": header["step"], "ratio": ratio, **score(model, dataset, windows)})
+
+    truth_loss = rows[0]["window_loss"]
+    header_cells = " | ".join(f"loss W={w}" for w in windows) + " | " + " | ".join(f"excess W={w}" for w in windows)
+    print(f"| model | m_light / m_heavy | {header_cells} | MSE_q (m²) | MSE_E (J²) | median MSE_E (J²) |")
+    print("|---|---|" + "---|" * (2 * len(windows) + 3))
+    for row in rows + trained:
+        name = f"truth, light bobs ×{row['relative_ratio']:g}" if "relative_ratio" in row else f"trained {row['model']} (step {row['step']})"
+        ratio = f"{row['ratio']:.4g}" if row["ratio"] is not None else "—"
+        losses = " | ".join(f"{row['window_loss'][str(w)]:.2e}" for w in windows)
+        excess = " | ".join(f"{row['window_loss'][str(w)] - truth_loss[str(w)]:.2e}" for w in windows)
+        print(f"| {name} | {ratio} | {losses} | {excess} | {row['mse_q']:.3g} | {row['mse_e']:.3g} | {row['mse_e_median']:.3g} |")
+
+    relative = [row["relative_ratio"] for row in rows]
+    mse_e = [row["mse_e"] for row in rows]
+    thresholds = {}
+    print()
+    for label, target in PAPER_TARGETS.items():
+        error = crossing(relative, mse_e, target)
+        thresholds[label] = {"mse_e": target, "ratio_error": error}
+        smallest = 100 * (min(r for r in relative if r > 1.0) - 1.0)
+        text = ("none of the tabulated ratios" if error is None else f"an error below {smallest:g} % (the smallest tabulated)"
+                if error == 0.0 else f"{100 * error:.3g} %")
+        print(f"MSE_E reaches {label}'s {target:g} J² at a ratio error of {text}")
+    if args.json_out:
+        _io.atomic_write_json(args.json_out, {
+            "system": truth.parameters(), "integrator": TRAINING_INTEGRATOR.describe(), "windows": list(windows),
+            "true_ratio": true_ratio, "family": rows, "trained": trained, "thresholds": thresholds,
+        })
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from mdann.cli import main
@@ -43,6 +44,21 @@ def test_paper_tolerances_are_recorded(tmp_path, capsys):
     code, stdout, _ = run(capsys, "simulate", "coupled-pendulum", "--out", str(out), "--paper-tolerances", *SMALL, "--json")
     config = json.loads(stdout)["config"]
     assert code == 0 and (config["solver"], config["rtol"], config["atol"]) == ("dopri5", 1e-6, 1e-9)
+
+
+def test_a_curriculum_with_known_mass_ratios_from_the_command_line(tiny_datasets, tmp_path, capsys):
+    """--schedule sets the steps to the stages' sum; `mdann evaluate` prints the learned masses in
+    absolute terms, which with mass=ratios keep the true ratios, and the other readings of MSE_E."""
+    data, _ = tiny_datasets["coupled"]
+    run_dir = tmp_path / "run"
+    code, stdout, stderr = run(capsys, "train", "clnn", "--data", str(data), "--out", str(run_dir), "--schedule", "5x8:2,10x4:2",
+                               "--option", "width=8", "--option", "mass=ratios", "--log-every", "1")
+    assert code == 0 and "after 4 steps" in stdout and "then 8 windows of 10 (4 a step, 2 steps)" in stderr
+    history = [json.loads(line) for line in (run_dir / "history.jsonl").read_text().splitlines()]
+    assert [h["window"] for h in history] == [5, 5, 10, 10]
+    np.testing.assert_allclose(np.asarray(history[-1]["masses"]) / history[-1]["masses"][0], [1.0, 0.01, 0.01], rtol=1e-5)
+    code, stdout, _ = run(capsys, "evaluate", str(run_dir), "--data", str(data))
+    assert code == 0 and "(true 100, 1, 1;" in stdout and "other readings of MSE_E: median over trajectories" in stdout
 
 
 @pytest.mark.parametrize(
@@ -118,6 +134,9 @@ def test_train_and_evaluate_from_the_command_line(tiny_datasets, tmp_path, capsy
         (["train", "clnn", "--data", "MISSING", "--out", "RUN"], "no dataset directory"),
         (["train", "clnn", "--data", "DATA", "--out", "RUN", "--steps", "0"], "--steps: must be positive"),
         (["train", "clnn", "--data", "DATA", "--out", "RUN", "--option", "depth"], "malformed --option"),
+        (["train", "clnn", "--data", "DATA", "--out", "RUN", "--schedule", "5x8"], "write WINDOWxBATCH:STEPS"),
+        (["train", "clnn", "--data", "DATA", "--out", "RUN", "--schedule", "5x8:4", "--steps", "6"], "add up to 4 steps, not the 6"),
+        (["train", "clnn", "--data", "DATA", "--out", "RUN", "--option", "mass=true"], "unknown mass 'true'"),
         (["train", "clnn", "--data", "DATA", "--out", "RUN", "--rtol", "1e-4"], "--rtol sets the tolerance of --integrator dopri5"),
         (["train", "clnn", "--data", "DATA", "--out", "RUN", "--integrator", "dopri5", "--atol", "0"], "--atol: must be positive"),
         (["train", "clnn", "--data", "DATA", "--out", "RUN", "--resume"], "nothing to resume"),

@@ -31,6 +31,39 @@ def test_constant_offset_gives_the_analytic_errors(tiny_datasets):
     np.testing.assert_allclose(metrics["mse_q_body_summed"]["mean"], 4 * np.mean(offset**2), rtol=1e-12)
 
 
+def test_energy_readings_of_a_constant_offset_are_analytic(tiny_datasets):
+    """Eq. 14 read as a norm over time ÷ K: a constant energy error c at every one of the K steps
+    gives |c| / √K; the median over trajectories of identical errors is c²."""
+    from mdann.metrics import _norm_over_k
+
+    _, dataset = tiny_datasets["double"]
+    offset = np.array([0.0, -0.02])
+    c = G * 101.0 * offset[1]
+    steps = dataset.test.t.size - 1
+    value = _norm_over_k(dataset.system.energy, dataset.test, dataset.test.q + offset, dataset.test.v)
+    np.testing.assert_allclose(value, abs(c) / np.sqrt(steps), rtol=1e-8)
+
+
+def test_learned_energy_reading_is_in_the_models_own_units(tiny_datasets):
+    """For the exact dynamics the model's own energy is the true one, so that reading equals SPEC's
+    MSE_E; mass and potential scaled by 3 (the same motion) multiply it by 9: it is not gauge-free."""
+    import equinox as eqx
+
+    from mdann.models import ConstrainedLagrangian, FixedMass
+
+    _, dataset = tiny_datasets["coupled"]
+    system = dataset.system
+    exact, _ = evaluate(true_dynamics(system), dataset)
+    readings = exact["mse_e_readings"]
+    np.testing.assert_allclose(readings["learned_energy"], exact["mse_e"]["mean"], rtol=1e-6)
+    np.testing.assert_allclose(readings["median"], np.median(exact["per_trajectory"]["mse_e"]), rtol=1e-12)
+    np.testing.assert_allclose(exact["masses"]["learned"], [100.0, 1.0, 1.0])
+    scaled_model = ConstrainedLagrangian(FixedMass(3.0 * np.asarray(system.mass)), eqx.Partial(lambda q, c: c * system.potential(q), c=3.0), system)
+    scaled, _ = evaluate(scaled_model, dataset)
+    np.testing.assert_allclose(scaled["mse_e"]["mean"], exact["mse_e"]["mean"], rtol=1e-4)
+    np.testing.assert_allclose(scaled["mse_e_readings"]["learned_energy"], 9.0 * readings["learned_energy"], rtol=1e-4)
+
+
 def test_accumulated_curve_ends_at_the_table_value(tiny_datasets):
     _, dataset = tiny_datasets["double"]
     rng = np.random.default_rng(0)

@@ -123,3 +123,27 @@ def test_batched_potential_equals_a_literal_sum_over_subnetworks(per_body):
             pair = 0.5 * (w(alpha * jnp.concatenate([x[i], x[j]])) + w(alpha * jnp.concatenate([x[j], x[i]])))
             expected += potential.pair_weights[p] * pair / alpha
     np.testing.assert_allclose(potential(q), expected, rtol=1e-12)
+
+
+@pytest.mark.parametrize("model_name", ["clnn", "mdann"])
+def test_known_mass_options_take_the_true_masses_from_the_system(model_name):
+    """``mass=fixed`` is the system's masses and trains none of them; ``mass=ratios`` is their ratios
+    times one trained scale, and that scale is a gauge: scaling mass and potential together leaves the
+    accelerations unchanged."""
+    system = CoupledPendulum(masses=(100.0, 1.0, 2.0))
+    build = lambda mass: make_model(model_name, system, 3, key=jax.random.PRNGKey(0), normalization=NORMALIZATION, options={"mass": mass})  # noqa: E731
+    fixed = build("fixed")
+    np.testing.assert_allclose(np.asarray(fixed.mass()), [100.0, 1.0, 2.0])
+    assert not any(jax.tree_util.tree_leaves(trainable_mask(fixed).mass))
+    ratios = build("ratios")
+    np.testing.assert_allclose(np.asarray(ratios.mass()), [1.0, 0.01, 0.02], rtol=1e-6)
+    assert parameter_count(ratios) == parameter_count(build("learned")) - 3 + 1
+    q, v = system.sample_initial_states(jax.random.PRNGKey(1), 1)
+    q, v = q[0].astype(jnp.float32), v[0].astype(jnp.float32)
+    scaled = eqx.tree_at(lambda m: m.mass.log_scale, ratios, jnp.log(jnp.asarray(3.0, jnp.float32)))
+    scaled = eqx.tree_at(lambda m: m.potential, scaled, lambda x, p=ratios.potential: 3.0 * p(x))
+    np.testing.assert_allclose(np.asarray(scaled.vector_field(0.0, (q, v))[1]), np.asarray(ratios.vector_field(0.0, (q, v))[1]), rtol=2e-3, atol=1e-5)
+    with pytest.raises(mdann.ConfigurationError, match="unknown mass 'true'"):
+        build("true")
+    with pytest.raises(mdann.ConfigurationError, match="cannot be combined with mass=ratios"):
+        make_model(model_name, system, 3, key=jax.random.PRNGKey(0), normalization=NORMALIZATION, options={"mass": "ratios", "full_mass": "true"})

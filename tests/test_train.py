@@ -27,6 +27,7 @@ from mdann.train import (
     make_step,
     make_windows,
     order_by_difficulty,
+    parse_schedule,
     train,
     window_difficulty,
     window_losses,
@@ -220,6 +221,46 @@ def test_resume_is_bit_identical_to_an_uninterrupted_run(tiny_datasets, tmp_path
     loaded, header = load_run(tmp_path / "pieces", dataset)
     assert header["step"] == 12
     np.testing.assert_array_equal(np.asarray(loaded.mass()), np.asarray(resumed.model.mass()))
+
+
+def _arrays(model) -> list[np.ndarray]:
+    return [np.asarray(leaf) for leaf in jax.tree_util.tree_leaves(eqx.filter(model, eqx.is_array))]
+
+
+def test_a_one_stage_schedule_is_the_plain_training(tiny_datasets, tmp_path):
+    _, dataset = tiny_datasets["coupled"]
+    plain = TrainConfig(model="clnn", options={"width": 16}, steps=8, batch=8, window=5, integrator="rk4", log_every=4)
+    staged = TrainConfig(model="clnn", options={"width": 16}, steps=8, schedule=((5, 8, 8),), integrator="rk4", log_every=4)
+    first = train(dataset, plain, tmp_path / "plain", report=lambda _: None, progress=False)
+    second = train(dataset, staged, tmp_path / "staged", report=lambda _: None, progress=False)
+    for a, b in zip(_arrays(first.model), _arrays(second.model)):
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("integrator", [{"integrator": "rk4"}, {"integrator": "dopri5", "rtol": 1e-4, "atol": 1e-6}], ids=["rk4", "dopri5-groups"])
+def test_a_window_curriculum_runs_its_stages_in_order_and_resumes_bit_identically(tiny_datasets, tmp_path, integrator):
+    """Stages of 5-, 10- and 20-sample windows: the history logs each step's window, and a run
+    interrupted inside the second stage and resumed ends with the uninterrupted run's parameters."""
+    _, dataset = tiny_datasets["double"]
+    config = TrainConfig(model="clnn", options={"width": 16}, steps=12, schedule=((5, 8, 4), (10, 4, 4), (20, 2, 4)),
+                         checkpoint_every=100, log_every=2, **integrator)
+    straight = train(dataset, config, tmp_path / "straight", report=lambda _: None, progress=False)
+    train(dataset, config, tmp_path / "pieces", until=6, report=lambda _: None, progress=False)
+    resumed = train(dataset, config, tmp_path / "pieces", resume=True, report=lambda _: None, progress=False)
+    for a, b in zip(_arrays(straight.model), _arrays(resumed.model)):
+        np.testing.assert_array_equal(a, b)
+    history = [json.loads(line) for line in (tmp_path / "pieces" / "history.jsonl").read_text().splitlines()]
+    assert [(h["step"], h["window"]) for h in history] == [(2, 5), (4, 5), (6, 10), (8, 10), (10, 20), (12, 20)]
+    assert all(len(h["masses"]) == 2 for h in history)
+    loaded, header = load_run(tmp_path / "pieces", dataset)
+    assert header["config"]["schedule"] == [[5, 8, 4], [10, 4, 4], [20, 2, 4]]
+    with pytest.raises(mdann.ConfigurationError, match="add up to 12 steps, not the 10"):
+        TrainConfig(model="clnn", steps=10, schedule=((5, 8, 4), (10, 4, 8)))
+    with pytest.raises(mdann.ConfigurationError, match="leave --window and --batch"):
+        TrainConfig(model="clnn", steps=4, window=7, schedule=((5, 8, 4),))
+    with pytest.raises(mdann.ConfigurationError, match="WINDOWxBATCH:STEPS"):
+        parse_schedule("5x200:2000,50:300")
+    assert parse_schedule("5x200:2000, 50x20:300") == ((5, 200, 2000), (50, 20, 300))
 
 
 def test_a_warm_start_continues_from_the_initial_run(tiny_datasets, tmp_path):

@@ -105,6 +105,11 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--optimizer", choices=["adamw", "adam"], default="adamw")
     train.add_argument("--clip", type=float, default=1.0, help="gradient global-norm clip, 0 for none (default 1)")
     train.add_argument("--window", type=_positive_int, default=5, help="samples per training window (default 5)")
+    train.add_argument(
+        "--schedule", metavar="STAGES",
+        help="a curriculum over window lengths in one training, WINDOWxBATCH:STEPS stages, e.g. 5x200:2000,50x20:3000 "
+        "(one optimizer and learning-rate schedule across the stages; --steps becomes their sum)",
+    )
     train.add_argument("--init", metavar="RUN", help="start from RUN's trained model (same method and options), with a fresh optimizer")
     train.add_argument("--loss-scale", choices=["std", "none"], default="std", help="divide q and v by their std (default) or not")
     train.add_argument("--dtype", choices=["float32", "float64"], default="float32")
@@ -249,11 +254,15 @@ def command_train(args: argparse.Namespace) -> int:
     from mdann import _params
     from mdann.data import load_dataset
     from mdann.models import model_options
-    from mdann.train import TrainConfig, train
+    from mdann.train import TrainConfig, parse_schedule, train
 
     model_options(args.model)  # unknown model names fail before the dataset is read
     dataset = load_dataset(args.data)
     given = {field.name: getattr(args, field.name) for field in dataclasses.fields(TrainConfig) if hasattr(args, field.name)}
+    if args.schedule is not None:
+        given["schedule"] = parse_schedule(args.schedule)
+        if args.steps == TrainConfig.__dataclass_fields__["steps"].default:
+            given["steps"] = sum(steps for _, _, steps in given["schedule"])
     config = TrainConfig(**{**given, "options": _params.parse_assignments(args.option, "--option")})
     report = lambda line: print(line, file=sys.stderr)  # noqa: E731
     result = train(dataset, config, args.out, resume=args.resume, report=report)
@@ -287,6 +296,15 @@ def command_evaluate(args: argparse.Namespace) -> int:
             f"{metrics[short]['mean']:>15.3e} ± {metrics[short]['std']:<10.2e}"
         )
     print(f"max constraint violation    {metrics['max_constraint_violation']:.3e}")
+    readings = metrics["mse_e_readings"]
+    other = [f"median over trajectories {readings['median']:.3e}", f"‖Ê − E‖₂ / K {readings['norm_over_k']:.3e}"]
+    if "learned_energy" in readings:
+        other.append(f"with the model's own energy {readings['learned_energy']:.3e}")
+    print("other readings of MSE_E: " + ", ".join(other))
+    if "masses" in metrics:
+        learned = ", ".join(f"{m:.4g}" for m in metrics["masses"]["learned"])
+        true = ", ".join(f"{m:g}" for m in metrics["masses"]["true"])
+        print(f"masses: learned {learned} (true {true}; only their ratios are identifiable)")
     print(f"rollouts: {metrics['fallback_rollouts']} fell back to RK4, {metrics['failed_rollouts']} failed")
     return 0
 

@@ -20,7 +20,7 @@ import numpy as np
 from mdann import _io
 from mdann.data import Dataset, Trajectories
 from mdann.mechanics import AbstractMechanicalSystem
-from mdann.models import ConstrainedLagrangian, cast_floating, true_dynamics
+from mdann.models import ConstrainedLagrangian, body_masses, cast_floating, true_dynamics
 from mdann.rollout import Integrator, rollout_batch
 from mdann.simulate import require_float64
 
@@ -143,12 +143,37 @@ def evaluate(
         "flagged_trajectories": np.flatnonzero(status > 0).tolist(),
         "integrator": integrator.describe(),
     }
+    readings = {
+        "median": float(np.median(scored["metrics"]["per_trajectory"]["mse_e"])),
+        "norm_over_k": _norm_over_k(dataset.system.energy, truth, q_hat, v_hat),
+    }
     if isinstance(model, ConstrainedLagrangian):
-        mass = np.asarray(model.mass())
-        learned = mass if mass.ndim == 1 else np.diag(mass)[:: truth.q.shape[-1]]
+        learned = body_masses(model, truth.q.shape[-1])
         true_mass = np.asarray(dataset.system.mass)
+        true_mass = true_mass if true_mass.ndim == 1 else np.diag(true_mass)[:: truth.q.shape[-1]]
         metrics["mass_ratios"] = {"learned": (learned / learned[0]).tolist(), "true": (true_mass / true_mass[0]).tolist()}
+        metrics["masses"] = {"learned": learned.tolist(), "true": true_mass.tolist()}
+        learned_energy = cast_floating(model, jnp.float64).mechanical_system().energy
+        readings["learned_energy"] = float(np.mean(_energy_errors(learned_energy, truth, q_hat, v_hat).mean(axis=1)))
+    metrics["mse_e_readings"] = readings
     return metrics, scored["curves"]
+
+
+def _energy_errors(energy, truth: Trajectories, q_hat: np.ndarray, v_hat: np.ndarray) -> np.ndarray:
+    """``(energy(x̂, v̂) − energy(x, v))²`` at ``t_1..t_K`` for every trajectory, ``(n, K)``; ``inf``
+    where the prediction is not finite."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        predicted = np.asarray(energy(jnp.asarray(np.nan_to_num(q_hat)), jnp.asarray(np.nan_to_num(v_hat))))
+        errors = ((predicted - np.asarray(energy(jnp.asarray(truth.q), jnp.asarray(truth.v)))) ** 2)[:, 1:]
+    finite = np.all(np.isfinite(q_hat), axis=(-2, -1)) & np.all(np.isfinite(v_hat), axis=(-2, -1))
+    return np.where(finite[:, 1:], errors, np.inf)
+
+
+def _norm_over_k(energy, truth: Trajectories, q_hat: np.ndarray, v_hat: np.ndarray) -> float:
+    """Eq. 14 read as a norm over time divided by the step count, ``‖Ê^j − E^j‖₂ / K``, with the
+    true energy, averaged over trajectories (the form of Finzi's position metric)."""
+    errors = _energy_errors(energy, truth, q_hat, v_hat)
+    return float(np.mean(np.sqrt(errors.sum(axis=1)) / errors.shape[1]))
 
 
 def across_seeds(per_seed: list[dict[str, Any]], first_seed: int) -> dict[str, Any]:

@@ -30,7 +30,16 @@ from jaxtyping import Array
 from mdann import _io
 from mdann.data import Dataset
 from mdann.errors import ConfigurationError, MdannError
-from mdann.models import AbstractDynamicsModel, cast_floating, make_model, parameter_count, trainable_mask, true_dynamics
+from mdann.models import (
+    AbstractDynamicsModel,
+    ConstrainedLagrangian,
+    body_masses,
+    cast_floating,
+    make_model,
+    parameter_count,
+    trainable_mask,
+    true_dynamics,
+)
 from mdann.rollout import Integrator, rollout_batch, step_counts, substep_levels
 
 CHECKPOINT = "checkpoint.eqx"
@@ -72,6 +81,12 @@ class TrainConfig:
     ``init`` names a run directory whose trained model (the same method, options and seeds) starts
     this training instead of a fresh initialization, with a fresh optimizer and schedule: a warm
     start, e.g. to continue a model with longer windows or another learning rate.
+
+    ``schedule`` is a curriculum over window lengths in one training, ``((window, batch, steps),
+    ...)``: the stages run one after the other with one optimizer state and one learning-rate
+    schedule over all ``steps`` (their sum), so a stage of longer windows continues the training,
+    not a warm restart. Empty: one stage of ``window`` and ``batch``. The training integrator is
+    chosen (its floor measured) on the longest windows.
     """
 
     model: str
@@ -95,8 +110,17 @@ class TrainConfig:
     checkpoint_every: int = 500
     log_every: int = 10
     init: str | None = None
+    schedule: tuple[tuple[int, int, int], ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "schedule", _stages_from(self.schedule))
+        if self.schedule and sum(steps for _, _, steps in self.schedule) != self.steps:
+            raise ConfigurationError(
+                f"the schedule's stages add up to {sum(s for _, _, s in self.schedule)} steps, not the {self.steps} of --steps"
+            )
+        fields = {field.name: field.default for field in dataclasses.fields(self)}
+        if self.schedule and (self.window, self.batch) != (fields["window"], fields["batch"]):
+            raise ConfigurationError("--schedule sets each stage's window and batch; leave --window and --batch at their defaults")
         for name in ("steps", "batch", "window", "substeps", "seeds", "checkpoint_every", "log_every"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
@@ -126,7 +150,54 @@ class TrainConfig:
             raise ConfigurationError(f"init must name a run directory, got {self.init!r}")
 
     def to_json(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        record = dataclasses.asdict(self)
+        record["schedule"] = [list(stage) for stage in self.schedule]
+        return record
+
+    def stages(self) -> tuple[Stage, ...]:
+        """The training's stages in order (one when there is no schedule)."""
+        plan = self.schedule or ((self.window, self.batch, self.steps),)
+        stages, first = [], 0
+        for window, batch, steps in plan:
+            stages.append(Stage(window, batch, first, first + steps))
+            first += steps
+        return tuple(stages)
+
+
+@dataclasses.dataclass(frozen=True)
+class Stage:
+    """Steps ``first <= step < stop`` of a training, on windows of ``window`` samples, ``batch`` a step."""
+
+    window: int
+    batch: int
+    first: int
+    stop: int
+
+
+def _stages_from(schedule: Any) -> tuple[tuple[int, int, int], ...]:
+    """``schedule`` (tuples or JSON lists of ``(window, batch, steps)``) as a tuple of int triples."""
+    stages = []
+    for stage in schedule or ():
+        if (not isinstance(stage, (tuple, list)) or len(stage) != 3
+                or any(isinstance(x, bool) or not isinstance(x, int) or x <= 0 for x in stage)):
+            raise ConfigurationError(f"a schedule stage is (window, batch, steps), three positive integers; got {stage!r}")
+        if stage[0] < 2:
+            raise ConfigurationError(f"a schedule stage's window must hold at least 2 samples, got {stage[0]}")
+        stages.append(tuple(stage))
+    return tuple(stages)
+
+
+def parse_schedule(text: str) -> tuple[tuple[int, int, int], ...]:
+    """``"5x200:2000,50x20:3000"`` -> ``((5, 200, 2000), (50, 20, 3000))``: WINDOWxBATCH:STEPS stages."""
+    stages = []
+    for item in text.split(","):
+        shape, _, steps = item.strip().partition(":")
+        window, _, batch = shape.partition("x")
+        try:
+            stages.append((int(window), int(batch), int(steps)))
+        except ValueError:
+            raise ConfigurationError(f"malformed schedule stage {item.strip()!r}; write WINDOWxBATCH:STEPS, e.g. 5x200:2000") from None
+    return _stages_from(stages)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -285,9 +356,10 @@ def integrator_floor(dataset: Dataset, windows: Windows, integrator: Integrator,
 
 
 def choose_integrator(
-    config: TrainConfig, dataset: Dataset, windows: Windows, scales, report: Callable[[str], None]
+    config: TrainConfig, dataset: Dataset, windows: Windows, scales, report: Callable[[str], None], *, batch: int | None = None
 ) -> tuple[Integrator, dict[str, float]]:
-    """The training integrator of ``config`` and its measured floor (printed through ``report``)."""
+    """The training integrator of ``config`` and its measured floor on ``windows`` in batches of
+    ``batch`` (default ``config.batch``), printed through ``report``."""
     if config.integrator == "rk4":
         candidates: tuple[Integrator, ...] = (Integrator("rk4", config.substeps),)
     elif config.integrator == "rk4-per-window":
@@ -305,7 +377,7 @@ def choose_integrator(
     else:
         candidates = AUTO_CANDIDATES
     for candidate in candidates:
-        floor = integrator_floor(dataset, windows, candidate, scales, chunk=config.batch)
+        floor = integrator_floor(dataset, windows, candidate, scales, chunk=config.batch if batch is None else batch)
         report(
             f"integrator floor, {floor['integrator']}: mean {floor['mean']:.2e}, median {floor['median']:.2e}, "
             f"p99 {floor['p99']:.2e}, max {floor['max']:.2e}, {100 * floor['fraction_above_1e-2']:.1f}% of windows above 1e-2"
@@ -636,6 +708,15 @@ class TrainResult:
     summary: dict[str, Any]
 
 
+def _learned_masses(model: AbstractDynamicsModel, seeds: int, dim: int) -> list | None:
+    """The per-body masses of a constrained model in absolute terms (a list per seed when
+    ``seeds > 1``), for the history: the gauge ``(M, V) → (cM, cV)`` leaves their scale to training."""
+    if not isinstance(model, ConstrainedLagrangian):
+        return None
+    per_seed = [[float(f"{m:.6g}") for m in body_masses(one, dim)] for one in unstack_models(model, seeds)]
+    return per_seed[0] if seeds == 1 else per_seed
+
+
 def _read_history(path: Path, up_to_step: int) -> list[str]:
     """Logged lines with ``step <= up_to_step`` (a torn last line from a crash is dropped)."""
     if not path.exists():
@@ -655,7 +736,8 @@ def _resume_state(config: TrainConfig, dataset: Dataset, checkpoint_path: Path, 
     that it belongs to this configuration and dataset and is not finished."""
     header = read_checkpoint_header(checkpoint_path)
     differing = [
-        name for name, value in config.to_json().items() if name not in BOOKKEEPING and header["config"].get(name) != value
+        name for name, value in config.to_json().items()
+        if name not in BOOKKEEPING and header["config"].get(name, [] if name == "schedule" else None) != value
     ]
     if differing:
         recorded = ", ".join(f"{name}={header['config'].get(name)!r}" for name in differing)
@@ -710,7 +792,10 @@ def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: b
     """:func:`train` once the run directory exists and is locked."""
     checkpoint_path = out / CHECKPOINT
     dtype = DTYPES[config.dtype]
-    windows = make_windows(dataset.train.q, dataset.train.v, dataset.train.t, config.window)
+    stages = config.stages()
+    windows_of = {stage.window: make_windows(dataset.train.q, dataset.train.v, dataset.train.t, stage.window) for stage in stages}
+    longest = max(stages, key=lambda stage: stage.window)
+    windows = windows_of[longest.window]  # the integrator is chosen on the hardest windows
     scales = loss_scales(dataset.train.q, dataset.train.v, config.loss_scale)
     model = build_model(config, dataset)
     if config.init is not None and not resume:
@@ -724,25 +809,31 @@ def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: b
         params, static = eqx.partition(model, trainable_mask(model))
         report(f"resuming {config.model} from step {start} of {config.steps}")
     else:
-        integrator, floor = choose_integrator(config, dataset, windows, scales, report)
+        integrator, floor = choose_integrator(config, dataset, windows, scales, report, batch=longest.batch)
         start = 0
     seeds_note = f" × {config.seeds} seeds at once" if config.seeds > 1 else ""
-    report(
-        f"{config.model}: {parameter_count(model) // config.seeds} parameters{seeds_note}, {windows.count} windows of "
-        f"{config.window}, training with {integrator.describe()}"
-    )
+    plan = ", then ".join(f"{windows_of[stage.window].count} windows of {stage.window} ({stage.batch} a step, {stage.stop - stage.first} steps)"
+                          for stage in stages) if config.schedule else f"{windows.count} windows of {config.window}"
+    report(f"{config.model}: {parameter_count(model) // config.seeds} parameters{seeds_note}, {plan}, training with {integrator.describe()}")
 
     history_path = out / HISTORY
     _io.atomic_write_bytes(history_path, "".join(line + "\n" for line in _read_history(history_path, start)).encode())
     step_fn = training_step(config, integrator)
-    difficulty = window_difficulty(dataset, windows, integrator)
     seed_list = [config.seed + i for i in range(config.seeds)]
-    # batches are gathered on the host and sent whole: 0.06 ms per step against 0.8 ms for two
-    # gathers dispatched to the device (XLA:CPU runs a step synchronously, so the loop's own time adds up)
-    window_q = np.asarray(windows.q, dtype=np.dtype(dtype))
-    window_v = np.asarray(windows.v, dtype=np.dtype(dtype))
-    times = jnp.asarray(windows.times, dtype)
     scale_q, scale_v = jnp.asarray(scales[0], dtype), jnp.asarray(scales[1], dtype)
+
+    @functools.lru_cache(maxsize=1)
+    def stage_arrays(stage: Stage):
+        """The stage's windows as host arrays of the training dtype, their times and difficulty.
+
+        Batches are gathered on the host and sent whole: 0.06 ms per step against 0.8 ms for two
+        gathers dispatched to the device (XLA:CPU runs a step synchronously, so the loop's own time adds up)."""
+        stage_windows = windows_of[stage.window]
+        return (np.asarray(stage_windows.q, dtype=np.dtype(dtype)), np.asarray(stage_windows.v, dtype=np.dtype(dtype)),
+                jnp.asarray(stage_windows.times, dtype), window_difficulty(dataset, stage_windows, integrator))
+
+    def stage_at(step: int) -> Stage:
+        return next(stage for stage in stages if stage.first <= step < stage.stop)
 
     def checkpoint(step: int, params, opt_state, guard: Guard) -> None:
         header = _header(config, dataset, step, integrator, floor, {"guard": guard.to_json()})
@@ -778,7 +869,9 @@ def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: b
         reported_faults = int(np.max(np.asarray(guard.faults)))
         try:
             for step in range(start, stop):
-                ordered = order_by_difficulty(np.stack([batch_indices(s, step, windows.count, config.batch) for s in seed_list]), difficulty)
+                stage = stage_at(step)
+                window_q, window_v, times, difficulty = stage_arrays(stage)
+                ordered = order_by_difficulty(np.stack([batch_indices(s, step, window_q.shape[0], stage.batch) for s in seed_list]), difficulty)
                 levels = group_levels(ordered, difficulty, integrator)
                 index = ordered[0] if config.seeds == 1 else ordered
                 new_params, new_opt_state, new_guard, loss, grad_norm = step_fn(
@@ -802,6 +895,11 @@ def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: b
                         record["sitting_start"], first_record = True, False
                     if config.seeds > 1:
                         record["seed_losses"] = [_finite_or_none(x) for x in seed_losses.tolist()]
+                    if config.schedule:
+                        record["window"] = stage.window
+                    masses = _learned_masses(eqx.combine(new_params, static), config.seeds, window_q.shape[-1])
+                    if masses is not None:
+                        record["masses"] = masses
                     history.write(json.dumps(record) + "\n")
                     history.flush()
                     bar.set_postfix(loss=f"{value:.3e}")

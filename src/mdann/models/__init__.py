@@ -27,9 +27,11 @@ from mdann.models.lagrangian import (
     ConstrainedLagrangian,
     FixedMass,
     FullMass,
+    KnownRatioMass,
     MLPPotential,
     MultiscaleModularPotential,
     PerBodyMass,
+    body_masses,
     true_dynamics,
 )
 
@@ -50,15 +52,36 @@ def build_mechanics_nn(system, dim, *, key, dtype, normalization=None, width: in
     return MechanicsNN(bodies, dim, width=width, depth=depth, key=key, dtype=dtype)
 
 
-def _mass(bodies: int, dim: int, full_mass: bool, key, dtype):
-    return FullMass(bodies * dim, key=key, dtype=dtype) if full_mass else PerBodyMass(bodies, key=key, dtype=dtype)
+MASS_KINDS = {
+    "learned": "per-body masses exp(s_i), all trained (SPEC)",
+    "ratios": "the true mass ratios (from the dataset's system), one trained overall scale",
+    "fixed": "the true masses, not trained",
+}
 
 
-def build_clnn(system, dim, *, key, dtype, normalization=None, width: int = 256, depth: int = 3, full_mass: bool = False):
+def _mass(system: AbstractMechanicalSystem, bodies: int, dim: int, mass: str, full_mass: bool, key, dtype):
+    """The mass model chosen by the ``mass`` and ``full_mass`` options."""
+    if mass not in MASS_KINDS:
+        raise ConfigurationError(f"unknown mass {mass!r}; choose from {', '.join(MASS_KINDS)}")
+    if full_mass:
+        if mass != "learned":
+            raise ConfigurationError(f"full_mass=true learns a full mass matrix; it cannot be combined with mass={mass}")
+        return FullMass(bodies * dim, key=key, dtype=dtype)
+    if mass == "learned":
+        return PerBodyMass(bodies, key=key, dtype=dtype)
+    true_mass = np.asarray(system.mass, dtype=np.float64)
+    if true_mass.ndim != 1:
+        raise ConfigurationError(f"mass={mass} needs a system with per-body masses; this one has a {true_mass.shape} mass matrix")
+    return KnownRatioMass(true_mass, dtype=dtype) if mass == "ratios" else FixedMass(jnp.asarray(true_mass, dtype))
+
+
+def build_clnn(
+    system, dim, *, key, dtype, normalization=None, width: int = 256, depth: int = 3, mass: str = "learned", full_mass: bool = False
+):
     bodies, dim = _system_shape(system, dim)
     mass_key, potential_key = jax.random.split(key)
     potential = MLPPotential(bodies, dim, width, depth, key=potential_key, dtype=dtype)
-    return ConstrainedLagrangian(_mass(bodies, dim, full_mass, mass_key, dtype), potential, cast_floating(system, dtype))
+    return ConstrainedLagrangian(_mass(system, bodies, dim, mass, full_mass, mass_key, dtype), potential, cast_floating(system, dtype))
 
 
 def build_mdann(
@@ -73,6 +96,7 @@ def build_mdann(
     scales: tuple = (1.0, 2.0, 4.0, 8.0, 16.0),
     per_body_nets: bool = False,
     inverse_scale_output: bool = False,
+    mass: str = "learned",
     full_mass: bool = False,
     input_norm: bool = True,
     activation: str = "tanh",
@@ -89,7 +113,7 @@ def build_mdann(
         inverse_scale_output=inverse_scale_output, activation=activation, center=center, spread=spread,
         key=potential_key, dtype=dtype,
     )
-    return ConstrainedLagrangian(_mass(bodies, dim, full_mass, mass_key, dtype), potential, cast_floating(system, dtype))
+    return ConstrainedLagrangian(_mass(system, bodies, dim, mass, full_mass, mass_key, dtype), potential, cast_floating(system, dtype))
 
 
 MODELS: dict[str, Callable[..., AbstractDynamicsModel]] = {
@@ -138,11 +162,14 @@ __all__ = [
     "FixedMass",
     "Frozen",
     "FullMass",
+    "KnownRatioMass",
+    "MASS_KINDS",
     "MLPPotential",
     "MechanicsNN",
     "MultiscaleModularPotential",
     "NeuralODE",
     "PerBodyMass",
+    "body_masses",
     "cast_floating",
     "make_model",
     "model_options",

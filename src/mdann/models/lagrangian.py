@@ -58,6 +58,33 @@ class FixedMass(eqx.Module):
         return self.mass.value
 
 
+class KnownRatioMass(eqx.Module):
+    """The true per-body mass *ratios*, times one learned overall scale ``exp(s)``, ``s = 0`` at init.
+
+    The overall scale of mass and potential is a gauge the data cannot fix (``(M, V)`` and
+    ``(cM, cV)`` give the same motion), so this fixes everything about the masses the data could
+    identify; the ratios are normalized so that the heaviest body starts at 1.
+    """
+
+    log_scale: Array
+    ratios: Frozen
+
+    def __init__(self, mass: Any, *, dtype=jnp.float32):
+        mass = np.asarray(mass, dtype=np.float64)
+        self.log_scale = jnp.zeros((), dtype)
+        self.ratios = Frozen(jnp.asarray(mass / mass.max(), dtype))
+
+    def __call__(self) -> Array:
+        return jnp.exp(self.log_scale)[..., None] * self.ratios.value
+
+
+def body_masses(model: "ConstrainedLagrangian", dim: int) -> np.ndarray:
+    """The per-body masses of a (single, unstacked) constrained model, ``(bodies,)``: the learned
+    vector, or every ``dim``-th diagonal entry of a full mass matrix."""
+    mass = np.asarray(model.mass())
+    return mass if mass.ndim == 1 else np.diag(mass)[::dim]
+
+
 class MLPPotential(eqx.Module):
     """CLNN's potential: an MLP over the flattened positions."""
 
