@@ -126,8 +126,22 @@ def test_non_finite_values_and_sidecar_disagreement_are_refused(saved, tmp_path)
     sidecar = json.loads((miscounted / "dataset.json").read_text())
     sidecar["config"]["n_train"] = 4
     (miscounted / "dataset.json").write_text(json.dumps(sidecar))
-    with pytest.raises(mdann.DatasetError, match="disagrees with the sidecar"):
+    with pytest.raises(mdann.DatasetError, match="holds 3 trajectories, the sidecar's config says n_train = 4"):
         load_dataset(miscounted)
+
+    retimed = copy_dataset(directory, tmp_path / "retimed")
+    sidecar = json.loads((retimed / "dataset.json").read_text())
+    sidecar["config"]["dt"] = 0.02
+    (retimed / "dataset.json").write_text(json.dumps(sidecar))
+    with pytest.raises(mdann.DatasetError, match=r"time grid \(21 samples from 0 to 0.2 s\) disagrees .* \(dt 0.02, t_train 0.2: 11 samples\)"):
+        load_dataset(retimed)
+
+    forged = copy_dataset(directory, tmp_path / "forged")
+    q = dataset.test.q.copy()
+    q[1, 7, 1] += 0.3  # the outer bob moved off its rod, the file re-hashed
+    rewrite_split(forged, "test", q=q)
+    with pytest.raises(mdann.DatasetError, match=r"do not satisfy the constraint residuals .* trajectory 1 at sample 7, constraint 1"):
+        load_dataset(forged)
 
     wrong_system = copy_dataset(directory, tmp_path / "wrong-system")
     sidecar = json.loads((wrong_system / "dataset.json").read_text())

@@ -1,6 +1,8 @@
 """The dynamics core against independent references: analytic curvature terms, multipliers of a
 static pendulum, a second KKT formulation, redundant constraint sets, Baumgarte's decay law."""
 
+import re
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -187,3 +189,32 @@ def test_square_jacobian_solver_equals_the_schur_complement_on_a_driven_mast():
     np.testing.assert_allclose(a, reference_a, rtol=1e-9, atol=1e-9 * jnp.abs(reference_a).max())
     np.testing.assert_allclose(multipliers, reference_lambda, rtol=1e-9, atol=1e-9 * jnp.abs(reference_lambda).max())
     assert jnp.abs(mechanics.constraint_residuals(driven, q, v, 0.0, kkt=chosen)["acceleration"]).max() < 1e-9
+
+
+def test_user_functions_of_the_wrong_shape_are_named_in_the_error():
+    """A MechanicalSystem's potential, constraints and force are checked for their shapes where they
+    are called (once, while tracing): the error names the function and both shapes."""
+    import jax.numpy as jnp
+
+    from mdann.mechanics import accelerations
+
+    q = jnp.asarray([[0.0, -1.0], [0.0, -2.0]])
+    v = jnp.zeros((2, 2))
+    good = dict(mass=jnp.array([1.0, 1.0]), potential=lambda q: 9.81 * q[:, 1].sum(), constraints=lambda q, t: jnp.sum(q**2, axis=-1) - 1.0)
+    cases = [
+        (dict(constraints=lambda q, t: jnp.eye(2)), "constraints returned shape (2, 2) for positions of shape (2, 2)"),
+        (dict(potential=lambda q: q[:, 1]), "potential returned shape (2,) for positions of shape (2, 2); it must return a scalar"),
+        (dict(force=lambda q, v, t: jnp.zeros(3)), "force returned shape (3,); it must return one force per body, shape (2, 2)"),
+    ]
+    for change, message in cases:
+        system = mdann.MechanicalSystem(**{**good, **change})
+        with pytest.raises(mdann.ConfigurationError, match=re.escape(message)):
+            jax.jit(lambda q, v, system=system: accelerations(system, q, v, 0.0))(q, v)
+
+
+def test_projecting_a_non_finite_state_is_refused():
+    import jax.numpy as jnp
+
+    system = mdann.MechanicalSystem(mass=jnp.array([1.0]), potential=lambda q: 0.0 * q.sum(), constraints=lambda q, t: jnp.sum(q**2, axis=-1) - 1.0)
+    with pytest.raises(mdann.ConfigurationError, match="whose q holds NaN"):
+        mdann.project_to_constraints(system, jnp.asarray([[jnp.nan, 1.0]]), jnp.zeros((1, 2)))

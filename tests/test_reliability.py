@@ -119,7 +119,7 @@ def _damage(kind: str, source: Path, target: Path) -> Path:
         ("a-file", "no dataset directory"),
         ("nan", "'q' contains NaN"),
         ("inf", "'v' contains"),
-        ("sidecar-disagrees", "disagrees with the sidecar"),
+        ("sidecar-disagrees", "the sidecar's config says n_train"),
     ],
 )
 def test_damaged_datasets_are_refused_by_train_and_evaluate(tiny_datasets, tmp_path, capsys, kind, message):
@@ -171,8 +171,8 @@ def test_runs_and_checkpoints_misused_are_refused(tiny_datasets, finished_run, t
     (copies["wrong-version"] / CHECKPOINT).write_bytes(json.dumps({**header, "format_version": 99}).encode() + b"\n" + leaves)
     wider = {**header, "config": {**header["config"], "options": {"width": 16}}}
     (copies["wrong-model"] / CHECKPOINT).write_bytes(json.dumps(wider).encode() + b"\n" + leaves)
-    for name, message in (("truncated", "truncated or belongs to a different model"), ("wrong-version", "checkpoint format 99"),
-                          ("wrong-model", "truncated or belongs to a different model")):
+    for name, message in (("truncated", "is corrupt: its contents do not match the SHA-256"), ("wrong-version", "checkpoint format 99"),
+                          ("wrong-model", "does not belong to the run")):
         code, _, stderr = run(capsys, "evaluate", copies[name], "--data", double)
         assert_one_line_error(code, stderr, message)
     (copies["truncated"] / CHECKPOINT).write_bytes(b"")
@@ -351,3 +351,70 @@ def test_sigterm_to_a_reproduction_checkpoints_and_stops_every_worker(tmp_path):
     time.sleep(1.0)
     assert _running_workers(among=workers) == []
     assert not (out / _io.LOCK_FILE).exists()
+
+
+def test_a_flipped_byte_or_another_runs_checkpoint_is_refused(tiny_datasets, finished_run, tmp_path, capsys):
+    """Checkpoints carry the SHA-256 of their contents; a checkpoint whose method or options differ
+    from the run.json beside it (copied in from another run) is not evaluated under this run's name."""
+    double, _ = tiny_datasets["double"]
+    flipped = tmp_path / "flipped"
+    shutil.copytree(finished_run, flipped)
+    data = bytearray((flipped / CHECKPOINT).read_bytes())
+    middle = data.index(b"\n") + (len(data) - data.index(b"\n")) // 2
+    data[middle] ^= 0x01
+    (flipped / CHECKPOINT).write_bytes(bytes(data))
+    code, _, stderr = run(capsys, "evaluate", flipped, "--data", double)
+    assert_one_line_error(code, stderr, "is corrupt")
+
+    other = tmp_path / "other"
+    assert main(["train", "clnn", "--data", str(double), "--out", str(other), *NODE, "--steps", "2"]) == 0
+    capsys.readouterr()
+    swapped = tmp_path / "swapped"
+    shutil.copytree(finished_run, swapped)
+    shutil.copy(other / CHECKPOINT, swapped / CHECKPOINT)
+    code, _, stderr = run(capsys, "evaluate", swapped, "--data", double)
+    assert_one_line_error(code, stderr, "does not belong to the run in")
+    assert "model 'clnn' against 'node'" in stderr
+
+
+@pytest.mark.parametrize(
+    "arguments, message",
+    [
+        (["--option", "width=-3"], "width=-3 is out of range; choose 1 to 16384"),
+        (["--option", "depth=0"], "depth=0 is out of range"),
+        (["--option", "foo=1"], "unknown parameter 'foo'"),
+        (["--option", "width=abc"], "is not an integer"),
+        (["--window", "10000"], "too few for windows of 10000"),
+        (["--batch", "100000"], "a batch of 100000 windows is more than the 16 windows of 5 samples"),
+        (["--option", "width=16384", "--max-memory", "1M"], "would need about"),
+    ],
+)
+def test_a_refused_training_writes_nothing(tiny_datasets, tmp_path, capsys, arguments, message):
+    coupled, _ = tiny_datasets["coupled"]
+    code, stdout, stderr = run(capsys, "train", "clnn", "--data", coupled, "--out", tmp_path / "run", "--steps", "2", *arguments)
+    assert_one_line_error(code, stderr, message)
+    assert stdout == "" and not (tmp_path / "run").exists()
+
+
+def test_a_dataset_larger_than_the_memory_limit_is_refused_before_it_starts(tmp_path, capsys, monkeypatch):
+    """The estimate (mdann.data.dataset_bytes) is checked before anything is solved or written: a
+    billion-sample request and a modest one under a 1 KiB limit are refused, and nothing is left."""
+    from mdann.data import DatasetConfig, dataset_bytes
+    from mdann.systems import DoublePendulum
+
+    monkeypatch.delenv("MDANN_MAX_MEMORY", raising=False)
+    code, _, stderr = run(capsys, "simulate", "double-pendulum", "--out", tmp_path / "x", "--dt", "1e-9", "--n-train", "1", "--n-test", "1", "--t-test", "1")
+    assert_one_line_error(code, stderr, "the dataset (6,000,000,002 samples) would need about")
+    assert "half the memory available now" in stderr and not (tmp_path / "x").exists()
+    small = ["simulate", "double-pendulum", "--out", tmp_path / "y", "--n-train", "2", "--n-test", "2", "--t-train", "0.1", "--t-test", "0.1"]
+    code, _, stderr = run(capsys, *small, "--max-memory", "1K")
+    assert_one_line_error(code, stderr, "more than the 1.0 KiB allowed (--max-memory)")
+    assert not (tmp_path / "y").exists()
+    estimate = dataset_bytes(DoublePendulum(), DatasetConfig(n_train=2, n_test=2, t_train=0.1, t_test=0.1))
+    arrays = 4 * 11 * 8 * (2 * 2 * 2 + 1 + 2 * 2)  # 4 trajectories of 11 samples: q, v, energy, two residuals
+    assert arrays <= estimate <= 10 * arrays
+    monkeypatch.setenv("MDANN_MAX_MEMORY", "1K")
+    code, _, stderr = run(capsys, *small)
+    assert_one_line_error(code, stderr, "($MDANN_MAX_MEMORY)")
+    code, _, _ = run(capsys, *small, "--max-memory", "64M")
+    assert code == 0 and (tmp_path / "y" / "dataset.json").exists()

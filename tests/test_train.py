@@ -401,3 +401,19 @@ def test_repeated_numerical_faults_stop_the_run_with_the_last_good_state(tiny_da
     for a, b in zip(jax.tree_util.tree_leaves(eqx.filter(build_model(config, dataset), eqx.is_array)),
                     jax.tree_util.tree_leaves(eqx.filter(saved, eqx.is_array))):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_a_mass_learning_rate_factor_moves_only_the_masses_faster(tiny_datasets, tmp_path):
+    """One AdamW step moves each parameter by about the learning rate (Adam's first step is
+    lr · sign(g)); with mass_lr_factor = 10 the log-masses move 10× as far, every other parameter
+    exactly as before."""
+    _, dataset = tiny_datasets["coupled"]
+    base = dict(model="clnn", options={"width": 16}, steps=1, batch=8, lr=1e-3, clip=0.0, weight_decay=0.0, integrator="rk4")
+    initial = build_model(TrainConfig(**base), dataset)
+    plain = train(dataset, TrainConfig(**base), tmp_path / "plain", report=lambda _: None, progress=False).model
+    fast = train(dataset, TrainConfig(**base, mass_lr_factor=10.0), tmp_path / "fast", report=lambda _: None, progress=False).model
+    moved = lambda model: np.asarray(model.mass.log_mass - initial.mass.log_mass)  # noqa: E731
+    np.testing.assert_allclose(moved(fast), 10.0 * moved(plain), rtol=1e-4)
+    np.testing.assert_allclose(np.abs(moved(plain)), 1e-3, rtol=1e-2)
+    for a, b in zip(_arrays(plain.potential), _arrays(fast.potential)):
+        np.testing.assert_array_equal(a, b)

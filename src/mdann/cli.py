@@ -84,6 +84,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--paper-tolerances", action="store_true", help="the paper's dopri5 at rtol 1e-6 / atol 1e-9 instead of the tight default"
     )
     simulate.add_argument("--overwrite", action="store_true", help="replace a different dataset already in --out")
+    simulate.add_argument(
+        "--max-memory", metavar="SIZE",
+        help="refuse a dataset whose estimated memory exceeds SIZE (8G, 500M, or off; default: half the memory available)",
+    )
     simulate.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
     from mdann.models import MODELS
@@ -110,6 +114,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="a curriculum over window lengths in one training, WINDOWxBATCH:STEPS stages, e.g. 5x200:2000,50x20:3000 "
         "(one optimizer and learning-rate schedule across the stages; --steps becomes their sum)",
     )
+    train.add_argument("--mass-lr-factor", type=_positive_float, default=1.0,
+                       help="learning rate of CLNN's and MDANN's masses as a multiple of --lr (default 1)")
     train.add_argument("--init", metavar="RUN", help="start from RUN's trained model (same method and options), with a fresh optimizer")
     train.add_argument("--loss-scale", choices=["std", "none"], default="std", help="divide q and v by their std (default) or not")
     train.add_argument("--dtype", choices=["float32", "float64"], default="float32")
@@ -124,6 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--option", action="append", metavar="NAME=VALUE", help="model option, e.g. width=128 (repeatable)")
     train.add_argument("--checkpoint-every", type=_positive_int, default=500)
     train.add_argument("--log-every", type=_positive_int, default=10)
+    train.add_argument("--max-memory", metavar="SIZE", help="memory limit of the model and optimizer state (8G, off; default: half the memory available)")
     train.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
 
     evaluate = commands.add_parser(
@@ -245,7 +252,7 @@ def command_simulate(args: argparse.Namespace) -> int:
     config = _dataset_config(args)
     total = config.n_train + config.n_test
     with tqdm(total=total, desc=f"simulating {system.name}", unit="traj", disable=None, file=sys.stderr, leave=False) as bar:
-        dataset, reused = ensure_dataset(system, config, args.out, overwrite=args.overwrite, progress=bar.update)
+        dataset, reused = ensure_dataset(system, config, args.out, overwrite=args.overwrite, progress=bar.update, max_memory=args.max_memory)
     _print_summary(dataset.metadata, args.out, reused=reused, as_json=args.json)
     return 0
 
@@ -265,7 +272,7 @@ def command_train(args: argparse.Namespace) -> int:
             given["steps"] = sum(steps for _, _, steps in given["schedule"])
     config = TrainConfig(**{**given, "options": _params.parse_assignments(args.option, "--option")})
     report = lambda line: print(line, file=sys.stderr)  # noqa: E731
-    result = train(dataset, config, args.out, resume=args.resume, report=report)
+    result = train(dataset, config, args.out, resume=args.resume, report=report, max_memory=args.max_memory)
     summary = result.summary
     print(
         f"{config.model} on {dataset.system.name}: final loss {_number(summary['final_loss'])} after {config.steps} steps "

@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mdann import _io
+from mdann._memory import require_memory
 from mdann.errors import ConfigurationError, DatasetError, SimulationError
 from mdann.mechanics import choose_kkt_solver, kinetic_energy, velocity_constraint
 from mdann.simulate import PAPER_ATOL, PAPER_RTOL, SOLVERS, require_float64, simulate
@@ -273,19 +274,38 @@ def _versions() -> dict[str, str | None]:
     }
 
 
+def dataset_bytes(system: AbstractBenchmarkSystem, config: DatasetConfig, *, chunk: int = 50) -> int:
+    """An estimate of the memory that generating, saving and loading back the dataset of ``config``
+    takes at its peak: its arrays (states, energies and residuals, float64) about four times over
+    (the solved pieces, their concatenation, the residual pass, the file's bytes), plus one chunk's
+    solve of one segment."""
+    bodies = int(np.shape(system.mass)[0])
+    q = jax.ShapeDtypeStruct((bodies, system.dim), jnp.float64)
+    constraints = int(np.prod(jax.eval_shape(system.constraints, q, 0.0).shape))
+    per_sample = 8 * (2 * bodies * system.dim + 1 + 2 * constraints)
+    samples = config.n_train * config.samples(config.t_train) + config.n_test * config.samples(config.t_test)
+    segment = math.gcd(config.samples(config.t_train) - 1, config.samples(config.t_test) - 1) + 1
+    solve = min(chunk, max(config.n_train, config.n_test)) * segment * 8 * 2 * bodies * system.dim * 3
+    return 4 * samples * per_sample + solve
+
+
 def generate_dataset(
     system: AbstractBenchmarkSystem,
     config: DatasetConfig = DatasetConfig(),
     *,
     chunk: int = 50,
     progress: Callable[[int], None] | None = None,
+    max_memory: str | None = None,
 ) -> Dataset:
     """Generate both splits of the protocol in ``config`` for ``system`` (float64).
 
     Both splits are integrated in segments of the greatest common divisor of their lengths (5 s for
     the paper's 5 s and 15 s), so one compilation serves both; restarting the adaptive solver at a
-    segment boundary changes the result only at the level of the solver tolerance.
+    segment boundary changes the result only at the level of the solver tolerance. Refused before
+    anything is solved when :func:`dataset_bytes` exceeds the memory limit (``max_memory``, see
+    :mod:`mdann._memory`).
     """
+    require_memory(f"the dataset ({_sample_count(config):,} samples)", dataset_bytes(system, config, chunk=chunk), max_memory)
     started = time.perf_counter()
     seeds = config.seeds()
     segment_steps = math.gcd(config.samples(config.t_train) - 1, config.samples(config.t_test) - 1)
@@ -386,9 +406,34 @@ def _load_split(root: Path, split: str, entry: dict[str, Any], config: DatasetCo
             raise DatasetError(f"{path}: array {name!r} is {arrays[name].dtype}, expected float64")
         if not np.all(np.isfinite(arrays[name])):
             raise DatasetError(f"{path}: array {name!r} contains NaN or infinity")
-    if n != getattr(config, f"n_{split}") or not np.allclose(arrays["t"], config.time_grid(t_end), rtol=0, atol=1e-12):
-        raise DatasetError(f"{path}: the time grid or trajectory count disagrees with the sidecar's config")
+    grid = config.time_grid(t_end)
+    if n != getattr(config, f"n_{split}"):
+        raise DatasetError(f"{path} holds {n} trajectories, the sidecar's config says n_{split} = {getattr(config, f'n_{split}')}")
+    if grid.shape != arrays["t"].shape or not np.allclose(arrays["t"], grid, rtol=0, atol=1e-12):
+        raise DatasetError(
+            f"{path}: the time grid ({arrays['t'].size} samples from {arrays['t'][0]:g} to {arrays['t'][-1]:g} s) disagrees with "
+            f"the sidecar's config (dt {config.dt:g}, t_{split} {t_end:g}: {grid.size} samples)"
+        )
     return Trajectories(**arrays)
+
+
+RESIDUAL_TOLERANCE = 1e-10
+"""How far the constraint residuals ``Φ(q)``, ``Φ̇(q, v)`` recomputed from a loaded split's states may
+differ from the residual arrays stored beside them (the same function wrote both)."""
+
+
+def _check_residuals(system: AbstractBenchmarkSystem, path: Path, split: Trajectories) -> None:
+    """Refuse a split whose states do not have the constraint residuals recorded beside them (states
+    moved off the constraint manifold after generation)."""
+    _, phi, phi_dot = _residuals(system, split.q, split.v, split.t)
+    for name, recomputed, stored in (("Φ(q)", phi, split.position_residual), ("Φ̇(q, v)", phi_dot, split.velocity_residual)):
+        worst = np.abs(recomputed - stored)
+        if worst.max(initial=0.0) > RESIDUAL_TOLERANCE:
+            j, k, c = np.unravel_index(np.argmax(worst), worst.shape)
+            raise DatasetError(
+                f"{path}: the stored states do not satisfy the constraint residuals recorded with them ({name} of trajectory {j} "
+                f"at sample {k}, constraint {c}: {recomputed[j, k, c]:.3g} recomputed, {stored[j, k, c]:.3g} recorded)"
+            )
 
 
 def holds_dataset(directory: str | Path, system: AbstractBenchmarkSystem, config: DatasetConfig) -> bool:
@@ -402,6 +447,10 @@ def holds_dataset(directory: str | Path, system: AbstractBenchmarkSystem, config
     return existing.get("system") == wanted and existing.get("config") == config.to_json()
 
 
+def _sample_count(config: DatasetConfig) -> int:
+    return config.n_train * config.samples(config.t_train) + config.n_test * config.samples(config.t_test)
+
+
 def ensure_dataset(
     system: AbstractBenchmarkSystem,
     config: DatasetConfig,
@@ -409,6 +458,7 @@ def ensure_dataset(
     *,
     overwrite: bool = False,
     progress: Callable[[int], None] | None = None,
+    max_memory: str | None = None,
 ) -> tuple[Dataset, bool]:
     """The dataset of ``system`` and ``config`` in ``directory``: reused (validated) when the sidecar
     matches, else generated and saved. Returns ``(dataset, reused)``. A directory that holds a
@@ -420,9 +470,10 @@ def ensure_dataset(
         return load_dataset(root), True
     if (root / "dataset.json").exists() and not overwrite:
         raise DatasetError(f"{root} already holds a different dataset; choose another --out or pass --overwrite")
+    require_memory(f"the dataset ({_sample_count(config):,} samples)", dataset_bytes(system, config), max_memory)  # before any file
     root.mkdir(parents=True, exist_ok=True)
     with _io.DirectoryLock(root):  # two generations into one directory: the second one is refused
-        save_dataset(generate_dataset(system, config, progress=progress), root)
+        save_dataset(generate_dataset(system, config, progress=progress, max_memory=max_memory), root)
     return load_dataset(root), False  # as a later reader will see it (sidecar with file hashes)
 
 
@@ -447,5 +498,6 @@ def load_dataset(directory: str | Path) -> Dataset:
                 f"{root}: the {split} arrays have bodies and dimension {trajectories.q.shape[2:]}, "
                 f"but the sidecar's system {system.name} has {(bodies, system.dim)}"
             )
+        _check_residuals(system, root / entry["file"], trajectories)
         splits[split] = trajectories
     return Dataset(system=system, config=config, train=splits["train"], test=splits["test"], metadata=metadata)

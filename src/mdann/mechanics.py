@@ -174,17 +174,32 @@ class MechanicalSystem(AbstractMechanicalSystem):
         self.constraints_fn = constraints
         self.force_fn = force
 
+    # The shapes the user's functions return are checked where they are called; shapes are static,
+    # so inside jit this happens once, while tracing, and the error names the function.
     def potential(self, q: Positions) -> Scalar:
-        return jnp.asarray(self.potential_fn(q)).reshape(())
+        energy = jnp.asarray(self.potential_fn(q))
+        if energy.size != 1:
+            raise ConfigurationError(f"potential returned shape {energy.shape} for positions of shape {q.shape}; it must return a scalar")
+        return energy.reshape(())
 
     def constraints(self, q: Positions, t: Scalar) -> Float[Array, " constraints"]:
         if self.constraints_fn is None:
             return jnp.zeros((0,), dtype=q.dtype)
-        return jnp.atleast_1d(self.constraints_fn(q, t))
+        phi = jnp.atleast_1d(jnp.asarray(self.constraints_fn(q, t)))
+        if phi.ndim != 1:
+            raise ConfigurationError(
+                f"constraints returned shape {phi.shape} for positions of shape {q.shape}; it must return a vector (C,) of residuals"
+            )
+        return phi
 
     def force(self, q: Positions, v: Velocities, t: Scalar) -> Float[Array, "bodies dim"] | None:
         force = None if self.force_fn is None else self.force_fn(q, v, t)
-        return None if force is None else jnp.asarray(force).reshape(q.shape)
+        if force is None:
+            return None
+        force = jnp.asarray(force)
+        if force.shape != q.shape:
+            raise ConfigurationError(f"force returned shape {force.shape}; it must return one force per body, shape {q.shape} like the positions")
+        return force
 
 
 def total_energy(system: AbstractMechanicalSystem, q: Array, v: Array) -> Array:
@@ -524,8 +539,12 @@ def project_to_constraints(
 
     Positions: Gauss–Newton iterations ``q ← q − Φ_q⁺ Φ`` until ``max|Φ| ≤ tol``; velocities: one
     exact linear projection ``v ← v − Φ_q⁺ Φ̇``. Least-squares steps make redundant sets work too.
-    Returns ``(q, v, converged)``; jit- and vmap-compatible.
+    Returns ``(q, v, converged)``; jit- and vmap-compatible. Concrete non-finite inputs are refused
+    (a traced NaN comes back with ``converged`` false).
     """
+    for name, value in (("q", q), ("v", v)):
+        if is_concrete(value) and not np.all(np.isfinite(np.asarray(value))):
+            raise ConfigurationError(f"cannot project a state whose {name} holds NaN or infinity onto the constraints")
     t = _time(t, q)
 
     def residual(q_):

@@ -11,6 +11,7 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import functools
+import hashlib
 import io
 import json
 import math
@@ -28,6 +29,7 @@ import optax
 from jaxtyping import Array
 
 from mdann import _io
+from mdann._memory import require_memory
 from mdann.data import Dataset
 from mdann.errors import ConfigurationError, MdannError
 from mdann.models import (
@@ -87,6 +89,9 @@ class TrainConfig:
     schedule over all ``steps`` (their sum), so a stage of longer windows continues the training,
     not a warm restart. Empty: one stage of ``window`` and ``batch``. The training integrator is
     chosen (its floor measured) on the longest windows.
+
+    ``mass_lr_factor`` gives a constrained model's mass parameters their own learning rate,
+    ``mass_lr_factor × lr`` (1: the same as every other parameter, as in SPEC).
     """
 
     model: str
@@ -111,6 +116,7 @@ class TrainConfig:
     log_every: int = 10
     init: str | None = None
     schedule: tuple[tuple[int, int, int], ...] = ()
+    mass_lr_factor: float = 1.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "schedule", _stages_from(self.schedule))
@@ -130,7 +136,7 @@ class TrainConfig:
         for name in ("rtol", "atol"):
             if getattr(self, name) is not None and self.integrator != "dopri5":
                 raise ConfigurationError(f"--{name} sets the tolerance of --integrator dopri5, not of {self.integrator!r}")
-        for name in ("lr", "floor_target", "rtol", "atol"):
+        for name in ("lr", "floor_target", "rtol", "atol", "mass_lr_factor"):
             value = getattr(self, name)
             if value is None and name in ("rtol", "atol"):
                 continue
@@ -434,13 +440,29 @@ def build_optimizer(config: TrainConfig) -> optax.GradientTransformation:
 
 def _optimizer_settings(config: TrainConfig) -> tuple:
     """The fields of ``config`` that determine the optimizer."""
-    return config.optimizer, config.lr, config.weight_decay, config.clip, config.steps
+    return config.optimizer, config.lr, config.weight_decay, config.clip, config.steps, config.mass_lr_factor
 
 
-def _optimizer(kind: str, lr: float, weight_decay: float, clip: float, steps: int) -> optax.GradientTransformation:
+def _optimizer(kind: str, lr: float, weight_decay: float, clip: float, steps: int, mass_lr_factor: float = 1.0) -> optax.GradientTransformation:
     schedule = _schedule(lr, steps)
     core = optax.adamw(schedule, weight_decay=weight_decay) if kind == "adamw" else optax.adam(schedule)
-    return optax.chain(optax.clip_by_global_norm(clip), core) if clip > 0 else core
+    parts = ([optax.clip_by_global_norm(clip)] if clip > 0 else []) + [core]
+    if mass_lr_factor != 1.0:
+        parts.append(scale_mass_updates(mass_lr_factor))
+    return optax.chain(*parts) if len(parts) > 1 else core
+
+
+def scale_mass_updates(factor: float) -> optax.GradientTransformation:
+    """Multiply the updates of a constrained model's mass parameters by ``factor`` (their own
+    learning rate, ``factor × lr``); the identity for models without a learned mass."""
+
+    def update(updates, state, params=None):
+        if not isinstance(updates, ConstrainedLagrangian):
+            return updates, state
+        scaled = jax.tree_util.tree_map(lambda u: factor * u, updates.mass)
+        return eqx.tree_at(lambda tree: tree.mass, updates, scaled), state
+
+    return optax.GradientTransformation(lambda params: optax.EmptyState(), update)
 
 
 def init_optimizer_state(optimizer: optax.GradientTransformation, params, seeds: int):
@@ -663,11 +685,13 @@ def _header(config: TrainConfig, dataset: Dataset, step: int, integrator: Integr
 
 
 def save_checkpoint(path: Path, header: dict[str, Any], model, opt_state) -> None:
-    """Header line (JSON) + Equinox leaves of ``(model, opt_state)``, written atomically."""
-    buffer = io.BytesIO()
-    buffer.write((_io.json_text(header) + "\n").encode())
-    eqx.tree_serialise_leaves(buffer, (model, opt_state))
-    _io.atomic_write_bytes(path, buffer.getvalue())
+    """Header line (JSON, with the SHA-256 of what follows it) + Equinox leaves of ``(model,
+    opt_state)``, written atomically."""
+    payload = io.BytesIO()
+    eqx.tree_serialise_leaves(payload, (model, opt_state))
+    leaves = payload.getvalue()
+    header = {**header, "payload_sha256": hashlib.sha256(leaves).hexdigest()}
+    _io.atomic_write_bytes(path, (_io.json_text(header) + "\n").encode() + leaves)
 
 
 def read_checkpoint_header(path: Path) -> dict[str, Any]:
@@ -691,10 +715,14 @@ def load_checkpoint(path: Path, template_model, template_opt_state) -> tuple[dic
     header = read_checkpoint_header(path)
     with path.open("rb") as stream:
         stream.readline()
-        try:
-            model, opt_state = eqx.tree_deserialise_leaves(stream, (template_model, template_opt_state))
-        except Exception as error:  # truncated file or a different model structure
-            raise MdannError(f"{path} is truncated or belongs to a different model ({type(error).__name__})") from None
+        leaves = stream.read()
+    recorded = header.get("payload_sha256")  # absent in checkpoints written before it was recorded
+    if recorded is not None and hashlib.sha256(leaves).hexdigest() != recorded:
+        raise MdannError(f"{path} is corrupt: its contents do not match the SHA-256 in its header")
+    try:
+        model, opt_state = eqx.tree_deserialise_leaves(io.BytesIO(leaves), (template_model, template_opt_state))
+    except Exception as error:  # truncated file or a different model structure
+        raise MdannError(f"{path} is truncated or belongs to a different model ({type(error).__name__})") from None
     return header, model, opt_state
 
 
@@ -735,13 +763,14 @@ def _resume_state(config: TrainConfig, dataset: Dataset, checkpoint_path: Path, 
     """Model, optimizer state, integrator, floor and step of the checkpoint to resume, after checking
     that it belongs to this configuration and dataset and is not finished."""
     header = read_checkpoint_header(checkpoint_path)
+    # a field added to TrainConfig after the checkpoint was written has its default there
+    recorded = {**TrainConfig(model=config.model).to_json(), **header["config"]}
     differing = [
-        name for name, value in config.to_json().items()
-        if name not in BOOKKEEPING and header["config"].get(name, [] if name == "schedule" else None) != value
+        name for name, value in config.to_json().items() if name not in BOOKKEEPING and recorded.get(name) != value
     ]
     if differing:
-        recorded = ", ".join(f"{name}={header['config'].get(name)!r}" for name in differing)
-        raise MdannError(f"{checkpoint_path} was written with different options ({recorded}); resume with the same options")
+        described = ", ".join(f"{name}={recorded.get(name)!r}" for name in differing)
+        raise MdannError(f"{checkpoint_path} was written with different options ({described}); resume with the same options")
     if header["dataset_fingerprint"] != dataset.fingerprint:
         raise MdannError(f"{checkpoint_path} was trained on a different dataset (fingerprint differs)")
     if header["step"] >= config.steps:
@@ -765,16 +794,19 @@ def train(
     until: int | None = None,
     report: Callable[[str], None] = print,
     progress: bool = True,
+    max_memory: str | None = None,
 ) -> TrainResult:
     """Train ``config.model`` on ``dataset`` into the run directory ``out`` (see module docstring).
 
     ``until`` stops after that many steps with a checkpoint, to be continued with ``resume=True``
-    (a long run done in sittings); the result equals an uninterrupted run bit for bit.
+    (a long run done in sittings); the result equals an uninterrupted run bit for bit. A
+    configuration :func:`check_training` refuses (``max_memory`` its memory limit) writes nothing.
     """
     out = Path(out)
     checkpoint_path = out / CHECKPOINT
     if resume and not checkpoint_path.exists():
         raise MdannError(f"nothing to resume: {checkpoint_path} does not exist")
+    check_training(config, dataset, max_memory=max_memory)  # a refused configuration writes nothing
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as error:
@@ -785,6 +817,28 @@ def train(
         if not resume and checkpoint_path.exists():
             raise MdannError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
         return _train_locked(dataset, config, out, resume=resume, until=until, report=report, progress=progress)
+
+
+OPTIMIZER_COPIES = 5  # parameters, gradients, two AdamW moments, the update: floats held per parameter
+
+
+def check_training(config: TrainConfig, dataset: Dataset, *, max_memory: str | None = None) -> None:
+    """Refuse, before anything is written or allocated, a configuration that cannot train on
+    ``dataset``: model options out of range, windows longer than the trajectories, a batch larger
+    than the windows, or parameters and optimizer state beyond the memory limit."""
+    shapes = eqx.filter_eval_shape(lambda: build_model(config, dataset))  # options checked, nothing allocated
+    floats = sum(int(np.prod(leaf.shape)) for leaf in jax.tree_util.tree_leaves(shapes)
+                 if isinstance(leaf, jax.ShapeDtypeStruct) and jnp.issubdtype(leaf.dtype, jnp.inexact))
+    require_memory(f"{config.model}'s parameters and optimizer state ({floats:,} parameters)",
+                   OPTIMIZER_COPIES * floats * np.dtype(DTYPES[config.dtype]).itemsize, max_memory)
+    trajectories, samples = dataset.train.q.shape[:2]
+    for stage in config.stages():
+        count = trajectories * ((samples - 1) // stage.window)
+        if count < 1:
+            raise ConfigurationError(f"the training trajectories hold {samples} samples, too few for windows of {stage.window}")
+        if stage.batch > count:
+            raise ConfigurationError(f"a batch of {stage.batch} windows is more than the {count} windows of {stage.window} samples "
+                                     f"in the training data; choose a batch of at most {count}")
 
 
 def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: bool, until: int | None,
@@ -959,12 +1013,31 @@ def load_run(run: str | Path, dataset: Dataset) -> tuple[AbstractDynamicsModel, 
             f"the run in {run} was trained on {header['system']['name']} {header['system']['parameters']}, "
             f"not on the dataset's {dataset.metadata['system']['name']} {dataset.metadata['system']['parameters']}"
         )
+    _check_against_summary(Path(run), path, header)
     config = TrainConfig(**header["config"])
     model = build_model(config, dataset)
     params, _ = eqx.partition(model, trainable_mask(model))
     opt_state = init_optimizer_state(build_optimizer(config), params, config.seeds)
     header, model, _ = load_checkpoint(path, model, opt_state)
     return model, header
+
+
+def _check_against_summary(run: Path, path: Path, header: dict[str, Any]) -> None:
+    """Refuse a checkpoint whose method, options, seed or dataset differ from the ``run.json`` that a
+    finished training wrote beside it (another run's checkpoint copied in)."""
+    summary = _io.read_json_or_none(run / SUMMARY)
+    if not isinstance(summary, dict) or not isinstance(summary.get("config"), dict):
+        return  # a training still running has no run.json yet
+    recorded = summary["config"]
+    differing = [name for name in ("model", "options", "seed", "seeds") if recorded.get(name) != header["config"].get(name)]
+    if summary.get("dataset_fingerprint") not in (None, header.get("dataset_fingerprint")):
+        differing.append("dataset")
+    if differing:
+        described = ", ".join(f"{name} {header['config'].get(name)!r} against {recorded.get(name)!r}" for name in differing if name != "dataset")
+        raise MdannError(
+            f"{path} does not belong to the run in {run}: its {', '.join(differing)} differ from {run / SUMMARY}"
+            + (f" ({described})" if described else "")
+        )
 
 
 __all__ = ["TrainConfig", "TrainResult", "Windows", "integrator_floor", "load_run", "make_windows", "train", "unstack_models"]

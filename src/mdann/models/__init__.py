@@ -116,6 +116,9 @@ def build_mdann(
     return ConstrainedLagrangian(_mass(system, bodies, dim, mass, full_mass, mass_key, dtype), potential, cast_floating(system, dtype))
 
 
+SIZE_OPTIONS = {"width": (1, 16_384), "depth": (1, 64)}
+"""The allowed range of each network-size option (hidden units per layer, hidden layers)."""
+
 MODELS: dict[str, Callable[..., AbstractDynamicsModel]] = {
     "node": build_node,
     "mechanics-nn": build_mechanics_nn,
@@ -152,6 +155,10 @@ def make_model(
     ``(center, spread)`` of the training positions."""
     builder = _builder(name)
     arguments = _params.typed_arguments(f"model {name!r}", builder, options)
+    for option, (low, high) in SIZE_OPTIONS.items():
+        value = arguments.get(option)
+        if value is not None and not low <= value <= high:
+            raise ConfigurationError(f"model {name!r}: {option}={value} is out of range; choose {low} to {high}")
     return builder(system, dim, key=key, dtype=dtype, normalization=normalization, **arguments)
 
 
