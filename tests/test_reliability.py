@@ -71,6 +71,9 @@ def rehashed_copy(source: Path, target: Path, split: str, **arrays) -> Path:
         (["reproduce", "table1", "--preset", "huge", "--out", "x"], "unknown preset 'huge'"),
         (["mast", "--units", "0"], "--units: must be"),
         (["mast", "--units", "5", "--dt", "0"], "--dt: must be positive"),
+        (["mast", "--units", "5", "--dt", "1e-9"], "the deployment (22,338,344,142 samples of 72 coordinates) would need about"),
+        (["mast", "--units", "3000"], "samples of 36012 coordinates) would need about"),
+        (["simulate", "double-pendulum", "--out", "x", "--n-train", "100000000"], "the dataset (50,100,150,100 samples) would need"),
     ],
 )
 def test_bad_values_are_one_line_errors(tmp_path, capsys, monkeypatch, arguments, message):

@@ -201,6 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="Baumgarte stabilization with alpha = beta = RATE (1/s); default none")
     mast.add_argument("--out", type=Path, default=None, metavar="DIR", help="write deployment.json and the figures here")
     mast.add_argument("--json", action="store_true", help="print the summary, with the sampled t and u, as one JSON object")
+    mast.add_argument("--max-memory", metavar="SIZE", help="refuse a deployment whose estimated memory exceeds SIZE (8G, off; default: half the memory available)")
     return parser
 
 
@@ -415,7 +416,7 @@ def command_mast(args: argparse.Namespace) -> int:
 
     mast = ScissorMast(args.units, consistent_mass=args.consistent_mass, theta0_degrees=args.theta0)
     stabilization = None if args.baumgarte is None else Baumgarte(args.baumgarte, args.baumgarte)
-    exact = exact_inverse_dynamics(mast, dt=args.dt, rtol=args.rtol, atol=args.atol, stabilization=stabilization)
+    exact = exact_inverse_dynamics(mast, dt=args.dt, rtol=args.rtol, atol=args.atol, stabilization=stabilization, max_memory=args.max_memory)
     deployment = exact
     if args.control == "learned":
         from tqdm import tqdm
@@ -429,7 +430,7 @@ def command_mast(args: argparse.Namespace) -> int:
             training = learn_control(
                 mast, adam_steps=args.adam_steps, lbfgs_steps=args.lbfgs_steps, sampling=args.sampling, seed=args.seed, report=progress
             )
-        deployment = deploy(mast, training.network, dt=args.dt)
+        deployment = deploy(mast, training.network, dt=args.dt, max_memory=args.max_memory)
         exact_u = np.interp(deployment.t, exact.t, exact.u)
         deployment.details.update({
             "max_abs_u_difference_to_exact": float(np.abs(deployment.u - exact_u).max()),

@@ -24,6 +24,7 @@ import numpy as np
 import optax
 from jaxtyping import Array
 
+from mdann._memory import require_memory
 from mdann.errors import ConfigurationError
 from mdann.mechanics import (
     AbstractKKTSolver,
@@ -163,6 +164,7 @@ def exact_inverse_dynamics(
     rtol: float = 1e-12,
     atol: float = 1e-14,
     stabilization: Baumgarte | None = None,
+    max_memory: str | None = None,
 ) -> Deployment:
     """The pull ``u(t)`` that makes the top level rise at ``mast.speed`` from the folded state to
     full extension, by inverse dynamics through the KKT system (see the module docstring).
@@ -177,9 +179,10 @@ def exact_inverse_dynamics(
     require_float64("mast inverse dynamics")
     if not (dt > 0 and np.isfinite(dt)):
         raise ConfigurationError(f"dt must be positive and finite, got {dt!r}")
+    horizon = 1.5 * mast.deployment_time + 1.0  # the event ends the solve well before
+    require_deployment_memory(mast, horizon, dt, max_memory)
     driven = _driven(mast)
     q0, v0 = mast.initial_state()
-    horizon = 1.5 * mast.deployment_time + 1.0  # the event ends the solve well before
     ts = jnp.arange(0.0, horizon + dt / 2, dt)
     started = time.perf_counter()
     solution = simulate(
@@ -374,10 +377,26 @@ def _forward_quantities(system: ScissorMast, mechanism: ScissorMast, kkt: Abstra
     return _map_in_chunks(lambda sample: one(*sample), (t, q, v), chunk=64)
 
 
-def deploy(mast: ScissorMast, control, *, label: str = "learned", dt: float = 0.1, rtol: float = 1e-10, atol: float = 1e-12) -> Deployment:
+def require_deployment_memory(mast: ScissorMast, horizon: float, dt: float, max_memory: str | None = None) -> None:
+    """Refuse a deployment whose saved samples would not fit in memory (see :mod:`mdann._memory`):
+    per output sample the state, the control and three constraint residual vectors, float64, about
+    three times over (the solution, the per-sample quantities, their NumPy copies), plus the dense
+    KKT matrix of one step."""
+    coordinates = 3 * mast.nodes
+    rows = jax.eval_shape(mast.constraints, jax.ShapeDtypeStruct((mast.nodes, 3), jnp.float64), 0.0).shape[0]
+    samples = int(horizon / dt) + 2
+    estimate = 3 * samples * 8 * (2 * coordinates + 3 * rows + 2) + 8 * 4 * (coordinates + rows) ** 2
+    require_memory(f"the deployment ({samples:,} samples of {coordinates} coordinates)", estimate, max_memory)
+
+
+def deploy(mast: ScissorMast, control, *, label: str = "learned", dt: float = 0.1, rtol: float = 1e-10, atol: float = 1e-12,
+           max_memory: str | None = None) -> Deployment:
     """Simulate the mast forward under ``control`` (no driving constraint) from the folded state until
     full extension (the event) and report it like the exact inverse dynamics."""
     require_float64("mast deployment")
+    if not (dt > 0 and np.isfinite(dt)):
+        raise ConfigurationError(f"dt must be positive and finite, got {dt!r}")
+    require_deployment_memory(mast, 2.0 * mast.deployment_time, dt, max_memory)
     system = _controlled(mast, control)
     mechanism = _mechanism(mast)
     q0, v0 = mast.initial_state()
