@@ -16,7 +16,7 @@ it reports, with nothing trained:
 Trained runs (`--runs`) are scored the same way: their window loss at each W is the level the excess
 must exceed for the loss to see the ratio.
 
-    python benchmarks/mass_ratio.py --data DIR [--runs RUN ...] [--json-out FILE]
+    python benchmarks/mass_ratio.py --data DIR [--runs RUN ...] [--json-out FILE] [--losses-only]
 
 DIR is a coupled-pendulum dataset (`mdann simulate coupled-pendulum`, add `--param planar=true` for the
 planar variant). Prints markdown tables; `--json-out` also writes every number.
@@ -105,6 +105,7 @@ def main() -> None:
     parser.add_argument("--runs", type=Path, nargs="*", default=[], help="trained run directories on that dataset")
     parser.add_argument("--windows", type=int, nargs="+", default=list(WINDOWS), help="window lengths in samples (SPEC: 5)")
     parser.add_argument("--json-out", type=Path, help="also write every number to this JSON file")
+    parser.add_argument("--losses-only", action="store_true", help="only the window losses of --runs (no ratio family, no test rollouts)")
     args = parser.parse_args()
     runtime.configure()
     dataset = load_dataset(args.data)
@@ -114,6 +115,16 @@ def main() -> None:
     true_ratio = float(np.min(masses) / np.max(masses))
     print(f"coupled pendulum {truth.parameters()}; window loss through {TRAINING_INTEGRATOR.describe()}, float64\n")
 
+    if args.losses_only:
+        print("| run | model | step | m_light / m_heavy | " + " | ".join(f"loss W={w}" for w in windows) + " |")
+        print("|---|---|---|---|" + "---|" * len(windows))
+        for run in args.runs:
+            model, header = load_run(run, dataset)
+            learned = np.asarray(model.mass()) if isinstance(model, ConstrainedLagrangian) else None
+            ratio = f"{float(np.min(learned) / np.max(learned)):.4g}" if learned is not None and learned.ndim == 1 else "—"
+            losses = " | ".join(f"{mean_window_loss(model, dataset, w):.2e}" for w in windows)
+            print(f"| {run.name} | {header['config']['model']} | {header['step']} | {ratio} | {losses} |", flush=True)
+        return
     rows = []
     for relative in RELATIVE_RATIOS:
         rows.append({"relative_ratio": relative, "ratio": true_ratio * relative, **score(true_dynamics(ratio_family(dataset, relative)), dataset, windows)})
