@@ -63,6 +63,14 @@ def mean_window_loss(model, dataset: Dataset, window: int, *, samples_per_chunk:
     return float(np.concatenate(losses).mean())
 
 
+def light_to_heavy(model) -> float | None:
+    """The lightest learned per-body mass over the heaviest (None for a model without masses)."""
+    if not isinstance(model, ConstrainedLagrangian) or np.ndim(model.mass()) != 1:
+        return None
+    masses = np.asarray(model.mass())
+    return float(masses.min() / masses.max())
+
+
 def ratio_family(dataset: Dataset, relative: float) -> CoupledPendulum:
     """The true coupled pendulum with every light bob ``relative`` times heavier and the springs as
     much stiffer (the light bobs' motion unchanged, the heavy bob's spring force scaled)."""
@@ -120,8 +128,7 @@ def main() -> None:
         print("|---|---|---|---|" + "---|" * len(windows))
         for run in args.runs:
             model, header = load_run(run, dataset)
-            learned = np.asarray(model.mass()) if isinstance(model, ConstrainedLagrangian) else None
-            ratio = f"{float(np.min(learned) / np.max(learned)):.4g}" if learned is not None and learned.ndim == 1 else "—"
+            ratio = "—" if light_to_heavy(model) is None else f"{light_to_heavy(model):.4g}"
             losses = " | ".join(f"{mean_window_loss(model, dataset, w):.2e}" for w in windows)
             print(f"| {run.name} | {header['config']['model']} | {header['step']} | {ratio} | {losses} |", flush=True)
         return
@@ -131,9 +138,8 @@ def main() -> None:
     trained = []
     for run in args.runs:
         model, header = load_run(run, dataset)
-        learned = np.asarray(model.mass()) if isinstance(model, ConstrainedLagrangian) else None
-        ratio = float(np.min(learned) / np.max(learned)) if learned is not None and learned.ndim == 1 else None
-        trained.append({"run": str(run), "model": header["config"]["model"], "step": header["step"], "ratio": ratio, **score(model, dataset, windows)})
+        trained.append({"run": str(run), "model": header["config"]["model"], "step": header["step"], "ratio": light_to_heavy(model),
+                        **score(model, dataset, windows)})
 
     truth_loss = rows[0]["window_loss"]
     header_cells = " | ".join(f"loss W={w}" for w in windows) + " | " + " | ".join(f"excess W={w}" for w in windows)

@@ -33,15 +33,13 @@ def test_constant_offset_gives_the_analytic_errors(tiny_datasets):
 
 def test_energy_readings_of_a_constant_offset_are_analytic(tiny_datasets):
     """Eq. 14 read as a norm over time ÷ K: a constant energy error c at every one of the K steps
-    gives |c| / √K; the median over trajectories of identical errors is c²."""
-    from mdann.metrics import _norm_over_k
-
+    gives |c| / √K."""
     _, dataset = tiny_datasets["double"]
     offset = np.array([0.0, -0.02])
     c = G * 101.0 * offset[1]
     steps = dataset.test.t.size - 1
-    value = _norm_over_k(dataset.system.energy, dataset.test, dataset.test.q + offset, dataset.test.v)
-    np.testing.assert_allclose(value, abs(c) / np.sqrt(steps), rtol=1e-8)
+    readings = score(dataset.system, dataset.test, dataset.test.q + offset, dataset.test.v)["metrics"]["mse_e_readings"]
+    np.testing.assert_allclose(readings["norm_over_k"], abs(c) / np.sqrt(steps), rtol=1e-8)
 
 
 def test_learned_energy_reading_is_in_the_models_own_units(tiny_datasets):

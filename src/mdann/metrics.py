@@ -20,7 +20,7 @@ import numpy as np
 from mdann import _io
 from mdann.data import Dataset, Trajectories
 from mdann.mechanics import AbstractMechanicalSystem
-from mdann.models import ConstrainedLagrangian, body_masses, cast_floating, true_dynamics
+from mdann.models import ConstrainedLagrangian, body_masses, cast_floating, per_body_masses, true_dynamics
 from mdann.rollout import Integrator, rollout_batch
 from mdann.simulate import require_float64
 
@@ -107,6 +107,12 @@ def score(system: AbstractMechanicalSystem, truth: Trajectories, q_hat: np.ndarr
         "mse_q_5s": _mean_std(e_q[:, short].mean(axis=1)),
         "mse_e_5s": _mean_std(e_energy[:, short].mean(axis=1)),
         "per_trajectory": {"mse_q": e_q.mean(axis=1).tolist(), "mse_e": e_energy.mean(axis=1).tolist()},
+        # other readings of the paper's Eq. 14: the median over trajectories, and a norm over time
+        # divided by the step count, ‖Ê^j − E^j‖₂ / K (the form of Finzi's position metric), mean over j
+        "mse_e_readings": {
+            "median": float(np.median(e_energy.mean(axis=1))),
+            "norm_over_k": float(np.mean(np.sqrt(e_energy.sum(axis=1)) / e_energy.shape[1])),
+        },
         "max_constraint_violation": float(np.abs(phi).max(initial=0.0)) if np.all(np.isfinite(q_hat)) else float("inf"),
         "relative_error_geomean": _geometric_mean(relative),
         "relative_error_geomean_100_steps": _geometric_mean(relative[:, :100]),
@@ -143,37 +149,25 @@ def evaluate(
         "flagged_trajectories": np.flatnonzero(status > 0).tolist(),
         "integrator": integrator.describe(),
     }
-    readings = {
-        "median": float(np.median(scored["metrics"]["per_trajectory"]["mse_e"])),
-        "norm_over_k": _norm_over_k(dataset.system.energy, truth, q_hat, v_hat),
-    }
     if isinstance(model, ConstrainedLagrangian):
-        learned = body_masses(model, truth.q.shape[-1])
-        true_mass = np.asarray(dataset.system.mass)
-        true_mass = true_mass if true_mass.ndim == 1 else np.diag(true_mass)[:: truth.q.shape[-1]]
+        dim = truth.q.shape[-1]
+        learned, true_mass = body_masses(model, dim), per_body_masses(dataset.system.mass, dim)
         metrics["mass_ratios"] = {"learned": (learned / learned[0]).tolist(), "true": (true_mass / true_mass[0]).tolist()}
         metrics["masses"] = {"learned": learned.tolist(), "true": true_mass.tolist()}
-        learned_energy = cast_floating(model, jnp.float64).mechanical_system().energy
-        readings["learned_energy"] = float(np.mean(_energy_errors(learned_energy, truth, q_hat, v_hat).mean(axis=1)))
-    metrics["mse_e_readings"] = readings
+        metrics["mse_e_readings"]["learned_energy"] = _learned_energy_mse(model, truth, q_hat, v_hat)
     return metrics, scored["curves"]
 
 
-def _energy_errors(energy, truth: Trajectories, q_hat: np.ndarray, v_hat: np.ndarray) -> np.ndarray:
-    """``(energy(x̂, v̂) − energy(x, v))²`` at ``t_1..t_K`` for every trajectory, ``(n, K)``; ``inf``
-    where the prediction is not finite."""
+def _learned_energy_mse(model: ConstrainedLagrangian, truth: Trajectories, q_hat: np.ndarray, v_hat: np.ndarray) -> float:
+    """Eq. 14 read with the model's own learned energy on both trajectories, in the model's units
+    (the gauge makes its scale arbitrary): mean over trajectories of the time-mean squared error,
+    ``inf`` when a prediction is not finite."""
+    energy = cast_floating(model, jnp.float64).mechanical_system().energy
     with np.errstate(over="ignore", invalid="ignore"):
         predicted = np.asarray(energy(jnp.asarray(np.nan_to_num(q_hat)), jnp.asarray(np.nan_to_num(v_hat))))
         errors = ((predicted - np.asarray(energy(jnp.asarray(truth.q), jnp.asarray(truth.v)))) ** 2)[:, 1:]
-    finite = np.all(np.isfinite(q_hat), axis=(-2, -1)) & np.all(np.isfinite(v_hat), axis=(-2, -1))
-    return np.where(finite[:, 1:], errors, np.inf)
-
-
-def _norm_over_k(energy, truth: Trajectories, q_hat: np.ndarray, v_hat: np.ndarray) -> float:
-    """Eq. 14 read as a norm over time divided by the step count, ``‖Ê^j − E^j‖₂ / K``, with the
-    true energy, averaged over trajectories (the form of Finzi's position metric)."""
-    errors = _energy_errors(energy, truth, q_hat, v_hat)
-    return float(np.mean(np.sqrt(errors.sum(axis=1)) / errors.shape[1]))
+    finite = np.all(np.isfinite(q_hat), axis=(-3, -2, -1)) & np.all(np.isfinite(v_hat), axis=(-3, -2, -1))
+    return float(np.mean(np.where(finite, errors.mean(axis=1), np.inf)))
 
 
 def across_seeds(per_seed: list[dict[str, Any]], first_seed: int) -> dict[str, Any]:

@@ -224,9 +224,15 @@ class Windows:
         return self.q.shape[0]
 
 
+def windows_per_trajectory(samples: int, length: int) -> int:
+    """How many non-overlapping windows of ``length`` samples a trajectory of ``samples`` holds (its
+    last sample is never a window's first); 0 when not one fits."""
+    return (samples - 1) // length
+
+
 def make_windows(q: np.ndarray, v: np.ndarray, t: np.ndarray, length: int) -> Windows:
     trajectories, samples = q.shape[:2]
-    per_trajectory = (samples - 1) // length
+    per_trajectory = windows_per_trajectory(samples, length)
     if per_trajectory < 1:
         raise ConfigurationError(f"trajectories of {samples} samples are too short for windows of {length}")
     used = per_trajectory * length
@@ -833,7 +839,7 @@ def check_training(config: TrainConfig, dataset: Dataset, *, max_memory: str | N
                    OPTIMIZER_COPIES * floats * np.dtype(DTYPES[config.dtype]).itemsize, max_memory)
     trajectories, samples = dataset.train.q.shape[:2]
     for stage in config.stages():
-        count = trajectories * ((samples - 1) // stage.window)
+        count = trajectories * windows_per_trajectory(samples, stage.window)
         if count < 1:
             raise ConfigurationError(f"the training trajectories hold {samples} samples, too few for windows of {stage.window}")
         if stage.batch > count:

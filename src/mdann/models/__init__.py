@@ -32,6 +32,7 @@ from mdann.models.lagrangian import (
     MultiscaleModularPotential,
     PerBodyMass,
     body_masses,
+    per_body_masses,
     true_dynamics,
 )
 
@@ -178,6 +179,7 @@ __all__ = [
     "PerBodyMass",
     "body_masses",
     "cast_floating",
+    "per_body_masses",
     "make_model",
     "model_options",
     "parameter_count",

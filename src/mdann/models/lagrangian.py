@@ -79,9 +79,13 @@ class KnownRatioMass(eqx.Module):
 
 
 def body_masses(model: "ConstrainedLagrangian", dim: int) -> np.ndarray:
-    """The per-body masses of a (single, unstacked) constrained model, ``(bodies,)``: the learned
-    vector, or every ``dim``-th diagonal entry of a full mass matrix."""
-    mass = np.asarray(model.mass())
+    """The per-body masses of a (single, unstacked) constrained model, ``(bodies,)``."""
+    return per_body_masses(model.mass(), dim)
+
+
+def per_body_masses(mass: Any, dim: int) -> np.ndarray:
+    """``(bodies,)`` masses from a per-body vector, or every ``dim``-th diagonal entry of a full mass matrix."""
+    mass = np.asarray(mass)
     return mass if mass.ndim == 1 else np.diag(mass)[::dim]
 
 
