@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from mdann._version import __version__
 from mdann.errors import ConfigurationError, MdannError
 
 EXIT_USER_ERROR = 2
@@ -55,11 +56,11 @@ def _positive_float(text: str) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from mdann.simulate import SOLVERS
-    from mdann.systems import SYSTEMS
+    from mdann.catalog import SOLVER_NAMES, SYSTEM_NAMES
 
     parser = _Parser(prog="mdann", description="Learn, simulate and control constrained mechanical systems (MDANN).")
     parser.add_argument("--debug", action="store_true", help="show full tracebacks")
+    parser.add_argument("--version", action="version", version=f"mdann {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     simulate = commands.add_parser(
@@ -67,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="generate a ground-truth dataset (train and test splits) for a benchmark system",
         description="Generate the paper's data protocol for SYSTEM and print its conservation summary.",
     )
-    simulate.add_argument("system", metavar="SYSTEM", help=f"one of: {', '.join(SYSTEMS)}")
+    simulate.add_argument("system", metavar="SYSTEM", help=f"one of: {', '.join(SYSTEM_NAMES)}")
     simulate.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory")
     simulate.add_argument("--param", action="append", metavar="NAME=VALUE", help="system parameter, e.g. m2=200 (repeatable)")
     simulate.add_argument("--n-train", type=_positive_int, default=100, help="training trajectories (default 100)")
@@ -76,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--t-test", type=_positive_float, default=15.0, help="test horizon in s (default 15)")
     simulate.add_argument("--dt", type=_positive_float, default=0.01, help="output step in s (default 0.01)")
     simulate.add_argument("--seed", type=_non_negative_int, default=0, help="train seed; test uses seed + 2 (default 0)")
-    simulate.add_argument("--solver", choices=list(SOLVERS), default=None, help="ODE solver (default dopri8)")
+    simulate.add_argument("--solver", choices=list(SOLVER_NAMES), default=None, help="ODE solver (default dopri8)")
     simulate.add_argument("--rtol", type=_positive_float, default=None, help="relative tolerance (default 1e-10)")
     simulate.add_argument("--atol", type=_positive_float, default=None, help="absolute tolerance (default 1e-12)")
     simulate.add_argument("--max-steps", type=_positive_int, default=1_000_000, help="solver step budget per segment (default 1e6)")
@@ -90,14 +91,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     simulate.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
-    from mdann.models import MODELS
+    from mdann.catalog import MODEL_NAMES
 
     train = commands.add_parser(
         "train",
         help="train a model on a dataset's training split",
         description="Train MODEL on the windows of DIR's training trajectories; checkpoints and history go to RUN.",
     )
-    train.add_argument("model", metavar="MODEL", help=f"one of: {', '.join(MODELS)}")
+    train.add_argument("model", metavar="MODEL", help=f"one of: {', '.join(MODEL_NAMES)}")
     train.add_argument("--data", required=True, type=Path, metavar="DIR", help="dataset directory (from `mdann simulate`)")
     train.add_argument("--out", required=True, type=Path, metavar="RUN", help="run directory")
     train.add_argument("--steps", type=_positive_int, default=8000, help="optimizer steps (default 8000)")
@@ -146,7 +147,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="roll out with dopri5 at rtol 1e-9 / atol 1e-12 instead of SPEC's 1e-6 / 1e-9 (written to metrics_tight.json)",
     )
 
-    from mdann.reproduce import EXPERIMENTS, PRESETS
+    from mdann.experiments import EXPERIMENTS, PRESETS
 
     reproduce = commands.add_parser(
         "reproduce",
@@ -320,7 +321,7 @@ def command_evaluate(args: argparse.Namespace) -> int:
 def _print_results(results: dict[str, Any], names: list[str]) -> None:
     from mdann.figures import LABELS
     from mdann.report import CARRIED_FILE, carried_mark as mark, pending_summary
-    from mdann.reproduce import EXPERIMENTS, MODEL_ORDER
+    from mdann.experiments import EXPERIMENTS, MODEL_ORDER
 
     def cell(stats: dict[str, Any] | None) -> str:
         return "—" if not stats or stats.get("mean") is None else f"{stats['mean']:.2e} ± {stats['std']:.1e}"

@@ -241,9 +241,7 @@ def summarize(system: AbstractBenchmarkSystem, split: Trajectories) -> dict[str,
 def source_revision() -> str | None:
     """The git commit mdann's own source was loaded from (12 hex digits, ``+modified`` when its files
     differ from that commit), or None when it is not a git checkout (an installed wheel, a copy)."""
-    import mdann
-
-    package = Path(mdann.__file__).resolve().parent
+    package = Path(__file__).resolve().parent
 
     def git(*arguments: str) -> str:
         return subprocess.run(["git", "-C", str(package), *arguments], capture_output=True, text=True, timeout=20, check=True).stdout
@@ -260,10 +258,10 @@ def _versions() -> dict[str, str | None]:
     import diffrax
     import equinox
 
-    import mdann
+    from mdann._version import __version__
 
     return {
-        "mdann": mdann.__version__,
+        "mdann": __version__,
         "mdann_commit": source_revision(),
         "jax": jax.__version__,
         "jaxlib": jax.lib.__version__ if hasattr(jax.lib, "__version__") else jax.__version__,

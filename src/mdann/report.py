@@ -11,7 +11,7 @@ import numpy as np
 
 from mdann import _io, figures, paper
 from mdann.errors import MdannError
-from mdann.reproduce import EXPERIMENTS, MODEL_ORDER, Setting
+from mdann.experiments import EXPERIMENTS, MODEL_ORDER, Setting
 
 TABLE_KEYS = ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s", "mse_v", "mse_state", "mse_q_body_summed")
 SCALAR_KEYS = (

@@ -20,6 +20,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Float
 
+from mdann.catalog import SOLVER_NAMES, require_same_names
 from mdann.errors import ConfigurationError, SimulationError
 from mdann.mechanics import (
     AbstractKKTSolver,
@@ -39,6 +40,7 @@ SOLVERS: dict[str, Callable[[], diffrax.AbstractSolver]] = {
     "kvaerno5": diffrax.Kvaerno5,
 }
 """Solvers selectable by name (the CLI's ``--solver``); any ``diffrax.AbstractSolver`` also works."""
+require_same_names("solvers", SOLVERS, SOLVER_NAMES)
 
 GROUND_TRUTH_RTOL = 1e-10
 GROUND_TRUTH_ATOL = 1e-12

@@ -19,6 +19,7 @@ import numpy as np
 from jaxtyping import PRNGKeyArray
 
 from mdann import _params
+from mdann.catalog import MODEL_NAMES, require_same_names
 from mdann.errors import ConfigurationError
 from mdann.mechanics import AbstractMechanicalSystem
 from mdann.models.base import AbstractDynamicsModel, Frozen, cast_floating, parameter_count, trainable_mask
@@ -127,6 +128,7 @@ MODELS: dict[str, Callable[..., AbstractDynamicsModel]] = {
     "mdann": build_mdann,
 }
 """Registry: CLI name -> builder ``(system, dim, *, key, dtype, normalization, **options)``."""
+require_same_names("models", MODELS, MODEL_NAMES)
 
 
 def model_options(name: str) -> dict[str, Any]:

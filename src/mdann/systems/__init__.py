@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from mdann import _params
+from mdann.catalog import SYSTEM_NAMES, require_same_names
 from mdann.errors import ConfigurationError
 from mdann.systems.base import AbstractBenchmarkSystem
 from mdann.systems.pendulums import ChainPendulum, CoupledPendulum, DoublePendulum
@@ -13,6 +14,7 @@ SYSTEMS: dict[str, type[AbstractBenchmarkSystem]] = {
     cls.name: cls for cls in (DoublePendulum, CoupledPendulum, ChainPendulum)
 }
 """Registry: CLI name -> system class."""
+require_same_names("systems", SYSTEMS, SYSTEM_NAMES)
 
 
 def parameter_names(name: str) -> dict[str, Any]:

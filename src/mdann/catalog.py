@@ -1,0 +1,20 @@
+"""The names the command line offers, importable without JAX, so that ``mdann --help`` is instant.
+
+Each registry that maps these names to code (``systems.SYSTEMS``, ``models.MODELS``,
+``simulate.SOLVERS``) checks at import that its names are exactly these, in this order.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+SYSTEM_NAMES = ("double-pendulum", "coupled-pendulum", "chain-pendulum")
+MODEL_NAMES = ("node", "mechanics-nn", "clnn", "mdann")
+SOLVER_NAMES = ("dopri8", "dopri5", "tsit5", "bosh3", "kvaerno5")
+
+
+def require_same_names(registry: str, names: Iterable[str], catalog: tuple[str, ...]) -> None:
+    """Raise if a registry's names drifted from the catalog's (a programming error, caught at import)."""
+    found = tuple(names)
+    if found != catalog:
+        raise RuntimeError(f"mdann.catalog lists {registry} {catalog}, but the registry has {found}")
