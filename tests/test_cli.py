@@ -140,7 +140,7 @@ def test_train_and_evaluate_from_the_command_line(tiny_datasets, tmp_path, capsy
         (["train", "clnn", "--data", "DATA", "--out", "RUN", "--rtol", "1e-4"], "--rtol sets the tolerance of --integrator dopri5"),
         (["train", "clnn", "--data", "DATA", "--out", "RUN", "--integrator", "dopri5", "--atol", "0"], "--atol: must be positive"),
         (["train", "clnn", "--data", "DATA", "--out", "RUN", "--resume"], "nothing to resume"),
-        (["evaluate", "RUN", "--data", "DATA"], "no checkpoint"),
+        (["evaluate", "RUN", "--data", "DATA"], "no run directory or model file at"),
     ],
 )
 def test_train_and_evaluate_bad_input(tiny_datasets, tmp_path, capsys, arguments, message):

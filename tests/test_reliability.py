@@ -17,7 +17,7 @@ import pytest
 
 from mdann import _io
 from mdann.cli import main
-from mdann.train import CHECKPOINT, load_run, read_checkpoint_header
+from mdann.checkpoint import CHECKPOINT, load_run, read_checkpoint_header
 
 NODE = ["--option", "width=8", "--batch", "4", "--integrator", "rk4", "--log-every", "1"]
 

@@ -41,6 +41,7 @@ _LAZY = {
         "select_independent_rows",
     ),
     "mdann.simulate": ("Solution", "integrate", "simulate"),
+    "mdann.checkpoint": ("export_model", "load_model"),
 }
 _MODULE_OF = {name: module for module, names in _LAZY.items() for name in names}
 _SUBMODULES = ("systems",)
@@ -100,4 +101,5 @@ if TYPE_CHECKING:  # static checkers and IDEs see the eager imports
         project_to_constraints,
         select_independent_rows,
     )
+    from mdann.checkpoint import export_model, load_model
     from mdann.simulate import Solution, integrate, simulate

@@ -137,15 +137,42 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate = commands.add_parser(
         "evaluate",
         help="roll a trained model out on a dataset's test split and score it",
-        description="Evaluate the run RUN on DIR's test trajectories (dopri5, float64).",
+        description="Evaluate the run or model file RUN on DIR's test trajectories (dopri5, float64).",
     )
-    evaluate.add_argument("run", metavar="RUN", type=Path, help="run directory (from `mdann train`)")
+    evaluate.add_argument("run", metavar="RUN", type=Path,
+                          help="run directory (from `mdann train`; the metrics are written into it) or model file (from `mdann export`; printed only)")
     evaluate.add_argument("--data", required=True, type=Path, metavar="DIR", help="dataset directory")
     evaluate.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     evaluate.add_argument(
         "--tight", action="store_true",
         help="roll out with dopri5 at rtol 1e-9 / atol 1e-12 instead of SPEC's 1e-6 / 1e-9 (written to metrics_tight.json)",
     )
+
+    export = commands.add_parser(
+        "export",
+        help="write a run's trained model as a weights-only model file that loads without its dataset",
+        description="Write the trained model of RUN (its last checkpoint, without the optimizer state) to FILE: a JSON "
+        "header line (method, options, system, steps, SHA-256) and the model's arrays. `mdann evaluate FILE`, "
+        "`mdann predict FILE` and `mdann.load_model(FILE)` read it.",
+    )
+    export.add_argument("run", metavar="RUN", type=Path, help="run directory (from `mdann train`)")
+    export.add_argument("--out", required=True, type=Path, metavar="FILE", help="model file to write, e.g. model.eqx")
+
+    predict = commands.add_parser(
+        "predict",
+        help="roll a trained model out from a given state and write the trajectory",
+        description="Roll the model of MODEL (a model file or a run directory) out from (q0, v0) to --t-end with "
+        "SPEC's evaluation solver (dopri5, float64) and print the constraint violation; with --out, write t, q, v "
+        "to an .npz file. q0 and v0 list the bodies' Cartesian coordinates body by body (x1,y1,x2,y2,...) and must "
+        "satisfy the system's constraints (write --q0=-1,0,... when the first number is negative). Of a --seeds run, "
+        "the first seed's model.",
+    )
+    predict.add_argument("model", metavar="MODEL", type=Path, help="model file (from `mdann export`) or run directory")
+    predict.add_argument("--q0", required=True, metavar="X1,Y1,...", help="initial positions, comma-separated")
+    predict.add_argument("--v0", metavar="VX1,VY1,...", help="initial velocities, comma-separated (default: at rest)")
+    predict.add_argument("--t-end", required=True, type=_positive_float, help="end time in s")
+    predict.add_argument("--dt", type=_positive_float, default=0.01, help="output step in s (default 0.01)")
+    predict.add_argument("--out", type=Path, metavar="FILE", help="write t, q, v (and status) to this .npz file")
 
     from mdann.experiments import EXPERIMENTS, PRESETS
 
@@ -290,9 +317,13 @@ def _number(value: float | None) -> str:
 def command_evaluate(args: argparse.Namespace) -> int:
     from mdann import _io
     from mdann.data import load_dataset
-    from mdann.metrics import EVALUATION_INTEGRATOR, TIGHT_EVALUATION_INTEGRATOR, evaluate_run
+    from mdann.metrics import EVALUATION_INTEGRATOR, TIGHT_EVALUATION_INTEGRATOR, evaluate_model, evaluate_run
 
-    metrics = evaluate_run(args.run, load_dataset(args.data), integrator=TIGHT_EVALUATION_INTEGRATOR if args.tight else EVALUATION_INTEGRATOR)
+    integrator = TIGHT_EVALUATION_INTEGRATOR if args.tight else EVALUATION_INTEGRATOR
+    if args.run.is_dir():
+        metrics = evaluate_run(args.run, load_dataset(args.data), integrator=integrator)
+    else:
+        metrics, _ = evaluate_model(args.run, load_dataset(args.data), integrator=integrator)
     if args.json:
         printable = {k: v for k, v in metrics.items() if k != "per_trajectory"}
         print(_io.json_text(printable))
@@ -315,6 +346,66 @@ def command_evaluate(args: argparse.Namespace) -> int:
         true = ", ".join(f"{m:g}" for m in metrics["masses"]["true"])
         print(f"masses: learned {learned} (true {true}; only their ratios are identifiable)")
     print(f"rollouts: {metrics['fallback_rollouts']} fell back to RK4, {metrics['failed_rollouts']} failed")
+    return 0
+
+
+def command_export(args: argparse.Namespace) -> int:
+    from mdann.checkpoint import export_model
+
+    header = export_model(args.run, args.out)
+    config = header["config"]
+    print(
+        f"{config['model']} ({header['system']['name']}, {header['trained_steps']} steps, {config['seeds']} seed(s)) -> {args.out} "
+        f"({args.out.stat().st_size / 1e6:.2f} MB, sha256 {header['payload_sha256'][:12]})"
+    )
+    return 0
+
+
+def _state_argument(text: str | None, shape: tuple[int, int], name: str):
+    """``--q0``/``--v0``: comma-separated numbers, body by body, as an array of ``shape``."""
+    import numpy as np
+
+    if text is None:
+        return np.zeros(shape)
+    try:
+        values = np.array([float(item) for item in text.replace(" ", "").split(",") if item], dtype=np.float64)
+    except ValueError:
+        raise ConfigurationError(f"--{name} {text!r}: give comma-separated numbers") from None
+    if values.size != shape[0] * shape[1]:
+        raise ConfigurationError(f"--{name} has {values.size} numbers; this system needs {shape[0] * shape[1]} ({shape[0]} bodies × {shape[1]} coordinates)")
+    if not np.all(np.isfinite(values)):
+        raise ConfigurationError(f"--{name} holds a non-finite number: {text}")
+    return values.reshape(shape)
+
+
+def command_predict(args: argparse.Namespace) -> int:
+    import jax
+    import numpy as np
+
+    from mdann import _io
+    from mdann.checkpoint import load_model, unstack_models
+    from mdann.mechanics import check_consistent_state
+    from mdann.metrics import EVALUATION_INTEGRATOR, predict
+    from mdann.systems import make_system
+
+    model, header = load_model(args.model)
+    model = unstack_models(model, header["config"].get("seeds", 1))[0]
+    system = make_system(header["system"]["name"], header["system"]["parameters"])
+    q0 = _state_argument(args.q0, (np.shape(system.mass)[0], system.dim), "q0")
+    v0 = _state_argument(args.v0, q0.shape, "v0")
+    check_consistent_state(system, q0, v0)
+    samples = int(round(args.t_end / args.dt)) + 1
+    if samples > 10_000_000:
+        raise ConfigurationError(f"--t-end {args.t_end:g} at --dt {args.dt:g} is {samples} samples; at most 10,000,000")
+    t = np.linspace(0.0, (samples - 1) * args.dt, samples)
+    q, v, status = predict(model, q0[None], v0[None], t, integrator=EVALUATION_INTEGRATOR)
+    outcome = ("dopri5", "RK4 fallback (dopri5 gave up)", "failed: the state became non-finite")[int(status[0])]
+    violation = float(np.max(np.abs(np.asarray(jax.vmap(system.constraints)(q[0], t))))) if np.all(np.isfinite(q)) else float("nan")
+    print(f"{header['config']['model']} on {header['system']['name']}: {samples} samples to {t[-1]:g} s ({outcome}); "
+          f"max constraint violation {violation:.3e}")
+    if args.out is not None:
+        _io.atomic_write_bytes(args.out, _io.npz_bytes({"t": t, "q": q[0], "v": v[0], "status": status}))
+        print(f"trajectory: {args.out} (t: {t.shape}, q and v: {q[0].shape})")
     return 0
 
 
@@ -493,6 +584,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             "simulate": command_simulate,
             "train": command_train,
             "evaluate": command_evaluate,
+            "export": command_export,
+            "predict": command_predict,
             "reproduce": command_reproduce,
             "mast": command_mast,
         }

@@ -202,26 +202,36 @@ def output_files(integrator: Integrator) -> tuple[str, str]:
     raise ValueError(f"no files for an evaluation with {integrator.describe()}")
 
 
-def evaluate_run(run: str | Path, dataset: Dataset, *, integrator: Integrator = EVALUATION_INTEGRATOR) -> dict[str, Any]:
-    """Evaluate the last checkpoint of run directory ``run`` on ``dataset`` (every seed of a
-    ``--seeds`` run) with ``integrator`` and write its metrics and curves (of the first seed) into it:
-    ``metrics.json`` and ``curves.npz`` for SPEC's solver, ``metrics_tight.json`` and
-    ``curves_tight.npz`` for :data:`TIGHT_EVALUATION_INTEGRATOR`."""
-    from mdann.train import load_run, unstack_models
+def evaluate_model(
+    source: str | Path, dataset: Dataset, *, integrator: Integrator = EVALUATION_INTEGRATOR
+) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """The metrics of the trained model in ``source`` (a run directory's last checkpoint or a model
+    file from ``mdann export``; every seed of a ``--seeds`` run) on ``dataset``, with ``integrator``,
+    and the curves of its first seed. Nothing is written."""
+    from mdann.checkpoint import load_model, require_same_system, unstack_models
 
-    run = Path(run)
-    metrics_file, curves_file = output_files(integrator)
-    model, header = load_run(run, dataset)
-    seeds = header["config"].get("seeds", 1)
-    per_seed = [
-        evaluate(one, dataset, model_name=header["config"]["model"], integrator=integrator) for one in unstack_models(model, seeds)
-    ]
+    model, header = load_model(source)
+    require_same_system(header, dataset, f"the model in {source}")
+    config = header["config"]
+    seeds = config.get("seeds", 1)
+    per_seed = [evaluate(one, dataset, model_name=config["model"], integrator=integrator) for one in unstack_models(model, seeds)]
     metrics, curves = per_seed[0]
     if seeds > 1:
-        metrics = {**metrics, **across_seeds([m for m, _ in per_seed], header["config"]["seed"])}
-    metrics["run"] = str(run)
-    metrics["trained_steps"] = header["step"]
+        metrics = {**metrics, **across_seeds([m for m, _ in per_seed], config["seed"])}
+    metrics["run"] = str(source)
+    metrics["trained_steps"] = header.get("step", header.get("trained_steps"))
     metrics["dataset_fingerprint"] = dataset.fingerprint
+    return metrics, curves
+
+
+def evaluate_run(run: str | Path, dataset: Dataset, *, integrator: Integrator = EVALUATION_INTEGRATOR) -> dict[str, Any]:
+    """Evaluate the last checkpoint of run directory ``run`` on ``dataset`` (:func:`evaluate_model`)
+    and write its metrics and curves (of the first seed) into it: ``metrics.json`` and
+    ``curves.npz`` for SPEC's solver, ``metrics_tight.json`` and ``curves_tight.npz`` for
+    :data:`TIGHT_EVALUATION_INTEGRATOR`."""
+    run = Path(run)
+    metrics_file, curves_file = output_files(integrator)
+    metrics, curves = evaluate_model(run, dataset, integrator=integrator)
     _io.atomic_write_bytes(run / curves_file, _io.npz_bytes(curves))
     _io.atomic_write_json(run / metrics_file, metrics)
     return metrics

@@ -276,7 +276,7 @@ def prepare_setting(setting: Setting, preset: Preset, directory: str, batch: int
 
 
 def _checkpoint_step(run: Path) -> int | None:
-    from mdann.train import CHECKPOINT, read_checkpoint_header
+    from mdann.checkpoint import CHECKPOINT, read_checkpoint_header
 
     path = run / CHECKPOINT
     return read_checkpoint_header(path)["step"] if path.exists() else None

@@ -11,8 +11,6 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import functools
-import hashlib
-import io
 import json
 import math
 import os
@@ -30,6 +28,20 @@ from jaxtyping import Array
 
 from mdann import _io
 from mdann._memory import require_memory
+from mdann.checkpoint import (
+    CHECKPOINT,
+    CHECKPOINT_FORMAT,
+    CHECKPOINT_VERSION,
+    DTYPES,
+    SUMMARY,
+    fresh_model,
+    load_checkpoint,
+    load_run,
+    position_normalization,
+    read_checkpoint_header,
+    save_checkpoint,
+    unstack_models,
+)
 from mdann.data import Dataset
 from mdann.errors import ConfigurationError, MdannError
 from mdann.models import (
@@ -37,19 +49,13 @@ from mdann.models import (
     ConstrainedLagrangian,
     body_masses,
     cast_floating,
-    make_model,
     parameter_count,
     trainable_mask,
     true_dynamics,
 )
 from mdann.rollout import Integrator, rollout_batch, step_counts, substep_levels
 
-CHECKPOINT = "checkpoint.eqx"
 HISTORY = "history.jsonl"
-SUMMARY = "run.json"
-CHECKPOINT_FORMAT = "mdann-checkpoint"
-CHECKPOINT_VERSION = 1
-DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
 BOOKKEEPING = ("checkpoint_every", "log_every")  # options that do not change the numbers; free on resume
 MAX_FAULTS = 8  # non-finite steps tolerated (each skipped, learning rate halved) before a run stops
 DIFFICULTY_GROUPS = 5  # dopri5 solves each batch, sorted by window difficulty, in this many groups
@@ -248,13 +254,6 @@ def loss_scales(q: np.ndarray, v: np.ndarray, kind: str) -> tuple[np.ndarray, np
     return np.maximum(flat_q.std(axis=0), 1e-8), np.maximum(flat_v.std(axis=0), 1e-8)
 
 
-def position_normalization(q: np.ndarray) -> tuple[np.ndarray, float]:
-    """MDANN's fixed isotropic input map: mean position ``μ`` (per axis) and scalar RMS spread ``σ``."""
-    flat = q.reshape(-1, q.shape[-1])
-    center = flat.mean(axis=0)
-    return center, float(np.sqrt(np.mean(np.sum((flat - center) ** 2, axis=-1))))
-
-
 def window_losses(model, q: jax.Array, v: jax.Array, times, integrator: Integrator, scale_q, scale_v, levels=None) -> jax.Array:
     """Scaled MSE of each window: mean over samples, bodies, axes, and (q, v). ``levels``: the substep
     level of each group for a per-window schedule (:func:`~mdann.rollout.substep_levels`)."""
@@ -406,29 +405,10 @@ def choose_integrator(
 def build_model(config: TrainConfig, dataset: Dataset) -> AbstractDynamicsModel:
     """The freshly initialized model of ``config`` for ``dataset`` (deterministic in ``config.seed``);
     with ``config.seeds > 1`` the models of all seeds, stacked along a leading axis."""
-
-    def build(key):
-        return make_model(
-            config.model,
-            dataset.system,
-            dataset.train.q.shape[-1],
-            key=key,
-            dtype=DTYPES[config.dtype],
-            normalization=position_normalization(dataset.train.q),
-            options=config.options,
-        )
-
-    if config.seeds == 1:
-        return build(jax.random.PRNGKey(config.seed))
-    keys = jnp.stack([jax.random.PRNGKey(config.seed + i) for i in range(config.seeds)])
-    return eqx.filter_vmap(build)(keys)
-
-
-def unstack_models(model: AbstractDynamicsModel, seeds: int) -> list[AbstractDynamicsModel]:
-    """The ``seeds`` models of a stacked (vectorized) model, one per seed."""
-    if seeds == 1:
-        return [model]
-    return [jax.tree_util.tree_map(lambda leaf, i=i: leaf[i] if eqx.is_array(leaf) else leaf, model) for i in range(seeds)]
+    return fresh_model(
+        config.model, dataset.system, dataset.train.q.shape[-1], normalization=position_normalization(dataset.train.q),
+        options=config.options, seed=config.seed, seeds=config.seeds, dtype=config.dtype,
+    )
 
 
 def build_schedule(config: TrainConfig) -> optax.Schedule:
@@ -688,48 +668,6 @@ def _header(config: TrainConfig, dataset: Dataset, step: int, integrator: Integr
         "jax": jax.__version__,
         **(extra or {}),
     }
-
-
-def save_checkpoint(path: Path, header: dict[str, Any], model, opt_state) -> None:
-    """Header line (JSON, with the SHA-256 of what follows it) + Equinox leaves of ``(model,
-    opt_state)``, written atomically."""
-    payload = io.BytesIO()
-    eqx.tree_serialise_leaves(payload, (model, opt_state))
-    leaves = payload.getvalue()
-    header = {**header, "payload_sha256": hashlib.sha256(leaves).hexdigest()}
-    _io.atomic_write_bytes(path, (_io.json_text(header) + "\n").encode() + leaves)
-
-
-def read_checkpoint_header(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        raise MdannError(f"no checkpoint at {path}")
-    with path.open("rb") as stream:
-        line = stream.readline()
-    try:
-        header = json.loads(line)
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        raise MdannError(f"{path} is not an mdann checkpoint (unreadable header)") from None
-    if not isinstance(header, dict) or header.get("format") != CHECKPOINT_FORMAT:
-        raise MdannError(f"{path} is not an mdann checkpoint")
-    if header.get("format_version") != CHECKPOINT_VERSION:
-        raise MdannError(f"{path} has checkpoint format {header.get('format_version')}, expected {CHECKPOINT_VERSION}")
-    return header
-
-
-def load_checkpoint(path: Path, template_model, template_opt_state) -> tuple[dict[str, Any], Any, Any]:
-    """Read a checkpoint into templates of the same structure; clear errors for truncation."""
-    header = read_checkpoint_header(path)
-    with path.open("rb") as stream:
-        stream.readline()
-        leaves = stream.read()
-    recorded = header.get("payload_sha256")  # absent in checkpoints written before it was recorded
-    if recorded is not None and hashlib.sha256(leaves).hexdigest() != recorded:
-        raise MdannError(f"{path} is corrupt: its contents do not match the SHA-256 in its header")
-    try:
-        model, opt_state = eqx.tree_deserialise_leaves(io.BytesIO(leaves), (template_model, template_opt_state))
-    except Exception as error:  # truncated file or a different model structure
-        raise MdannError(f"{path} is truncated or belongs to a different model ({type(error).__name__})") from None
-    return header, model, opt_state
 
 
 # --------------------------------------------------------------------------------------------------
@@ -1008,42 +946,6 @@ def _initial_model(config: TrainConfig, dataset: Dataset, template: AbstractDyna
             f"{config.seeds} seed(s)"
         )
     return cast_floating(initial, DTYPES[config.dtype])
-
-
-def load_run(run: str | Path, dataset: Dataset) -> tuple[AbstractDynamicsModel, dict[str, Any]]:
-    """The trained model of run directory ``run`` (its last checkpoint) and the checkpoint header."""
-    path = Path(run) / CHECKPOINT
-    header = read_checkpoint_header(path)
-    if header["system"] != dataset.metadata["system"]:
-        raise MdannError(
-            f"the run in {run} was trained on {header['system']['name']} {header['system']['parameters']}, "
-            f"not on the dataset's {dataset.metadata['system']['name']} {dataset.metadata['system']['parameters']}"
-        )
-    _check_against_summary(Path(run), path, header)
-    config = TrainConfig(**header["config"])
-    model = build_model(config, dataset)
-    params, _ = eqx.partition(model, trainable_mask(model))
-    opt_state = init_optimizer_state(build_optimizer(config), params, config.seeds)
-    header, model, _ = load_checkpoint(path, model, opt_state)
-    return model, header
-
-
-def _check_against_summary(run: Path, path: Path, header: dict[str, Any]) -> None:
-    """Refuse a checkpoint whose method, options, seed or dataset differ from the ``run.json`` that a
-    finished training wrote beside it (another run's checkpoint copied in)."""
-    summary = _io.read_json_or_none(run / SUMMARY)
-    if not isinstance(summary, dict) or not isinstance(summary.get("config"), dict):
-        return  # a training still running has no run.json yet
-    recorded = summary["config"]
-    differing = [name for name in ("model", "options", "seed", "seeds") if recorded.get(name) != header["config"].get(name)]
-    if summary.get("dataset_fingerprint") not in (None, header.get("dataset_fingerprint")):
-        differing.append("dataset")
-    if differing:
-        described = ", ".join(f"{name} {header['config'].get(name)!r} against {recorded.get(name)!r}" for name in differing if name != "dataset")
-        raise MdannError(
-            f"{path} does not belong to the run in {run}: its {', '.join(differing)} differ from {run / SUMMARY}"
-            + (f" ({described})" if described else "")
-        )
 
 
 __all__ = ["TrainConfig", "TrainResult", "Windows", "integrator_floor", "load_run", "make_windows", "train", "unstack_models"]

@@ -1,0 +1,246 @@
+"""A run's checkpoint and the model it holds: the file format (a JSON header line with the SHA-256
+of what follows, then the Equinox leaves of the model and its optimizer state), writing it
+atomically, reading it back, and the trained model of a run directory.
+
+This floor sits below training and evaluation: evaluating a run needs the model, not the optimizer.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mdann import _io
+from mdann._version import __version__
+from mdann.data import Dataset
+from mdann.errors import MdannError
+from mdann.models import AbstractDynamicsModel, make_model
+from mdann.systems import make_system
+
+CHECKPOINT = "checkpoint.eqx"
+SUMMARY = "run.json"
+CHECKPOINT_FORMAT = "mdann-checkpoint"
+CHECKPOINT_VERSION = 1
+MODEL_FORMAT = "mdann-model"  # a weights-only model file (`mdann export`)
+MODEL_VERSION = 1
+DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
+
+
+def position_normalization(q: np.ndarray) -> tuple[np.ndarray, float]:
+    """MDANN's fixed isotropic input map: mean position ``μ`` (per axis) and scalar RMS spread ``σ``."""
+    flat = q.reshape(-1, q.shape[-1])
+    center = flat.mean(axis=0)
+    return center, float(np.sqrt(np.mean(np.sum((flat - center) ** 2, axis=-1))))
+
+
+def fresh_model(
+    model: str,
+    system: Any,
+    dim: int,
+    *,
+    normalization: tuple[Any, Any] | None,
+    options: dict[str, Any],
+    seed: int,
+    seeds: int = 1,
+    dtype: str = "float32",
+) -> AbstractDynamicsModel:
+    """The freshly initialized model ``model`` for ``system`` in ``dim`` dimensions (deterministic in
+    ``seed``); with ``seeds > 1`` the models of seeds ``seed, ..., seed + seeds - 1``, stacked along a
+    leading axis."""
+
+    def build(key):
+        return make_model(model, system, dim, key=key, dtype=DTYPES[dtype], normalization=normalization, options=options)
+
+    if seeds == 1:
+        return build(jax.random.PRNGKey(seed))
+    keys = jnp.stack([jax.random.PRNGKey(seed + i) for i in range(seeds)])
+    return eqx.filter_vmap(build)(keys)
+
+
+def _template(config: dict[str, Any], system_record: dict[str, Any]) -> AbstractDynamicsModel:
+    """A model of the structure ``config`` describes, for the system of ``system_record``. Every array
+    of a model, its input normalization and its copy of the system's parameters included, is a leaf
+    that a checkpoint stores, so the template's values do not matter, only its structure."""
+    system = make_system(system_record["name"], system_record["parameters"])
+    return fresh_model(
+        config["model"], system, system.dim, normalization=(np.zeros(system.dim), 1.0), options=config["options"],
+        seed=config["seed"], seeds=config.get("seeds", 1), dtype=config["dtype"],
+    )
+
+
+def unstack_models(model: AbstractDynamicsModel, seeds: int) -> list[AbstractDynamicsModel]:
+    """The ``seeds`` models of a stacked (vectorized) model, one per seed."""
+    if seeds == 1:
+        return [model]
+    return [jax.tree_util.tree_map(lambda leaf, i=i: leaf[i] if eqx.is_array(leaf) else leaf, model) for i in range(seeds)]
+
+
+def save_checkpoint(path: Path, header: dict[str, Any], model, opt_state) -> None:
+    """Header line (JSON, with the SHA-256 of what follows it) + Equinox leaves of ``(model,
+    opt_state)``, written atomically."""
+    payload = io.BytesIO()
+    eqx.tree_serialise_leaves(payload, (model, opt_state))
+    leaves = payload.getvalue()
+    header = {**header, "payload_sha256": hashlib.sha256(leaves).hexdigest()}
+    _io.atomic_write_bytes(path, (_io.json_text(header) + "\n").encode() + leaves)
+
+
+def read_checkpoint_header(path: Path) -> dict[str, Any]:
+    """The header of the checkpoint at ``path``, or an error saying why it is not one mdann can read."""
+    if not path.is_file():
+        raise MdannError(f"no checkpoint at {path}")
+    with path.open("rb") as stream:
+        line = stream.readline()
+    try:
+        header = json.loads(line)
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise MdannError(f"{path} is not an mdann checkpoint (unreadable header)") from None
+    if not isinstance(header, dict) or header.get("format") != CHECKPOINT_FORMAT:
+        raise MdannError(f"{path} is not an mdann checkpoint")
+    if header.get("format_version") != CHECKPOINT_VERSION:
+        raise MdannError(f"{path} has checkpoint format {header.get('format_version')}, expected {CHECKPOINT_VERSION}")
+    return header
+
+
+def _checked_payload(path: Path) -> tuple[dict[str, Any], bytes]:
+    """The header and the leaves' bytes, checked against the header's SHA-256."""
+    header = read_checkpoint_header(path)
+    with path.open("rb") as stream:
+        stream.readline()
+        leaves = stream.read()
+    recorded = header.get("payload_sha256")  # absent in checkpoints written before it was recorded
+    if recorded is not None and hashlib.sha256(leaves).hexdigest() != recorded:
+        raise MdannError(f"{path} is corrupt: its contents do not match the SHA-256 in its header")
+    return header, leaves
+
+
+def _deserialise(path: Path, leaves: bytes, template):
+    try:
+        return eqx.tree_deserialise_leaves(io.BytesIO(leaves), template)
+    except Exception as error:  # truncated file or a different model structure
+        raise MdannError(f"{path} is truncated or belongs to a different model ({type(error).__name__})") from None
+
+
+def load_checkpoint(path: Path, template_model, template_opt_state) -> tuple[dict[str, Any], Any, Any]:
+    """Read a checkpoint into templates of the same structure; clear errors for truncation."""
+    header, leaves = _checked_payload(path)
+    model, opt_state = _deserialise(path, leaves, (template_model, template_opt_state))
+    return header, model, opt_state
+
+
+def load_run(run: str | Path, dataset: Dataset) -> tuple[AbstractDynamicsModel, dict[str, Any]]:
+    """The trained model of run directory ``run`` (its last checkpoint) and the checkpoint header.
+    Only the model's leaves are read (they come first in the file); the optimizer state is not built."""
+    path = Path(run) / CHECKPOINT
+    header = read_checkpoint_header(path)
+    require_same_system(header, dataset, f"the run in {run}")
+    check_against_summary(Path(run), path, header)
+    template = _template(header["config"], header["system"])
+    header, leaves = _checked_payload(path)
+    return _deserialise(path, leaves, template), header
+
+
+def require_same_system(header: dict[str, Any], dataset: Dataset, what: str) -> None:
+    """Refuse to score a model on a dataset of another system or other parameters."""
+    if header["system"] != dataset.metadata["system"]:
+        raise MdannError(
+            f"{what} was trained on {header['system']['name']} {header['system']['parameters']}, "
+            f"not on the dataset's {dataset.metadata['system']['name']} {dataset.metadata['system']['parameters']}"
+        )
+
+
+def check_against_summary(run: Path, path: Path, header: dict[str, Any]) -> None:
+    """Refuse a checkpoint whose method, options, seed or dataset differ from the ``run.json`` that a
+    finished training wrote beside it (another run's checkpoint copied in)."""
+    summary = _io.read_json_or_none(run / SUMMARY)
+    if not isinstance(summary, dict) or not isinstance(summary.get("config"), dict):
+        return  # a training still running has no run.json yet
+    recorded = summary["config"]
+    differing = [name for name in ("model", "options", "seed", "seeds") if recorded.get(name) != header["config"].get(name)]
+    if summary.get("dataset_fingerprint") not in (None, header.get("dataset_fingerprint")):
+        differing.append("dataset")
+    if differing:
+        described = ", ".join(f"{name} {header['config'].get(name)!r} against {recorded.get(name)!r}" for name in differing if name != "dataset")
+        raise MdannError(
+            f"{path} does not belong to the run in {run}: its {', '.join(differing)} differ from {run / SUMMARY}"
+            + (f" ({described})" if described else "")
+        )
+
+
+
+
+# --------------------------------------------------------------------------------------------------
+# Weights-only model files
+
+
+def export_model(run: str | Path, out: str | Path) -> dict[str, Any]:
+    """Write the trained model of run directory ``run`` to ``out`` without its optimizer state: a JSON
+    header line (method, options, seeds, dtype, the system's name and parameters, the training's step
+    and dataset fingerprint, the payload's SHA-256) and the Equinox leaves of the model. The file loads
+    with :func:`load_model` alone, without the dataset. Returns the header."""
+    run, out = Path(run), Path(out)
+    model, header = load_model(run)
+    payload = io.BytesIO()
+    eqx.tree_serialise_leaves(payload, model)
+    leaves = payload.getvalue()
+    record = {
+        "format": MODEL_FORMAT,
+        "format_version": MODEL_VERSION,
+        "config": {name: header["config"][name] for name in ("model", "options", "seed", "dtype")}
+        | {"seeds": header["config"].get("seeds", 1)},
+        "system": header["system"],
+        "trained_steps": header["step"],
+        "dataset_fingerprint": header.get("dataset_fingerprint"),
+        "mdann": __version__,
+        "payload_sha256": hashlib.sha256(leaves).hexdigest(),
+    }
+    if out.is_dir():
+        raise MdannError(f"--out {out} is a directory; give the model file's path, e.g. {out / 'model.eqx'}")
+    _io.atomic_write_bytes(out, (_io.json_text(record) + "\n").encode() + leaves)
+    return record
+
+
+def _read_model_file(path: Path) -> tuple[dict[str, Any], bytes]:
+    if not path.is_file():
+        raise MdannError(f"no model file at {path}")
+    with path.open("rb") as stream:
+        line = stream.readline()
+        leaves = stream.read()
+    try:
+        header = json.loads(line)
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise MdannError(f"{path} is not an mdann model file (unreadable header)") from None
+    if isinstance(header, dict) and header.get("format") == CHECKPOINT_FORMAT:
+        raise MdannError(f"{path} is a training checkpoint; give its run directory, or export it with `mdann export`")
+    if not isinstance(header, dict) or header.get("format") != MODEL_FORMAT:
+        raise MdannError(f"{path} is not an mdann model file")
+    if header.get("format_version") != MODEL_VERSION:
+        raise MdannError(f"{path} has model format {header.get('format_version')}, expected {MODEL_VERSION}")
+    if hashlib.sha256(leaves).hexdigest() != header.get("payload_sha256"):
+        raise MdannError(f"{path} is corrupt: its contents do not match the SHA-256 in its header")
+    return header, leaves
+
+
+def load_model(source: str | Path) -> tuple[AbstractDynamicsModel, dict[str, Any]]:
+    """The trained model of a run directory (its last checkpoint) or of a model file from
+    :func:`export_model`, with its header, built from the header alone: no dataset is needed. The
+    header's ``config`` names the method, options and seeds, ``system`` the system it was trained on."""
+    source = Path(source)
+    if not source.exists():
+        raise MdannError(f"no run directory or model file at {source}")
+    if source.is_dir():
+        path = source / CHECKPOINT
+        header, leaves = _checked_payload(path)
+        check_against_summary(source, path, header)
+    else:
+        path = source
+        header, leaves = _read_model_file(path)
+    return _deserialise(path, leaves, _template(header["config"], header["system"])), header
