@@ -385,7 +385,7 @@ def command_predict(args: argparse.Namespace) -> int:
     from mdann import _io
     from mdann.checkpoint import load_model, unstack_models
     from mdann.mechanics import check_consistent_state
-    from mdann.metrics import EVALUATION_INTEGRATOR, predict
+    from mdann.metrics import EVALUATION_INTEGRATOR, RolloutStatus, predict
     from mdann.systems import make_system
 
     model, header = load_model(args.model)
@@ -399,7 +399,8 @@ def command_predict(args: argparse.Namespace) -> int:
         raise ConfigurationError(f"--t-end {args.t_end:g} at --dt {args.dt:g} is {samples} samples; at most 10,000,000")
     t = np.linspace(0.0, (samples - 1) * args.dt, samples)
     q, v, status = predict(model, q0[None], v0[None], t, integrator=EVALUATION_INTEGRATOR)
-    outcome = ("dopri5", "RK4 fallback (dopri5 gave up)", "failed: the state became non-finite")[int(status[0])]
+    ended = RolloutStatus(int(status[0]))
+    outcome = EVALUATION_INTEGRATOR.method if ended == RolloutStatus.SOLVED else ended.describe()
     violation = float(np.max(np.abs(np.asarray(jax.vmap(system.constraints)(q[0], t))))) if np.all(np.isfinite(q)) else float("nan")
     print(f"{header['config']['model']} on {header['system']['name']}: {samples} samples to {t[-1]:g} s ({outcome}); "
           f"max constraint violation {violation:.3e}")

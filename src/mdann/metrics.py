@@ -9,6 +9,7 @@ to RK4 at Δt/4 and is flagged; one that fails both is counted as failed and sco
 
 from __future__ import annotations
 
+import enum
 from pathlib import Path
 from typing import Any
 
@@ -39,9 +40,21 @@ def _rollouts(model, q0, v0, ts, integrator: Integrator):
     return rollout_batch(model, q0, v0, ts, integrator, shared_steps=False)
 
 
+class RolloutStatus(enum.IntEnum):
+    """How one evaluation rollout ended (stored as its integer in ``predict``'s status array)."""
+
+    SOLVED = 0  # by the evaluation integrator
+    FALLBACK = 1  # the evaluation integrator gave up; RK4 at a quarter of the output step finished it
+    FAILED = 2  # both gave up or the state became non-finite; scored as inf
+
+    def describe(self) -> str:
+        return {0: "solved", 1: "RK4 fallback (the evaluation integrator gave up)", 2: "failed: the state became non-finite"}[self.value]
+
+
 def predict(model: Any, q0: np.ndarray, v0: np.ndarray, ts: np.ndarray, *, chunk: int = 25, integrator: Integrator = EVALUATION_INTEGRATOR):
     """Float64 rollouts of ``model`` from each initial state; returns ``(q, v, status)`` where status
-    is 0 (``integrator``, by default SPEC's dopri5), 1 (RK4 fallback) or 2 (failed: non-finite). The
+    holds a :class:`RolloutStatus` per state (solved by ``integrator``, by default SPEC's dopri5; RK4
+    fallback; failed). The
     states are solved ``chunk`` at a time (fewer when there are fewer), the last chunk padded so that
     one compiled program serves all."""
     require_float64("evaluation")
@@ -56,12 +69,12 @@ def predict(model: Any, q0: np.ndarray, v0: np.ndarray, ts: np.ndarray, *, chunk
         v_chunk = np.concatenate([v0[start:stop], np.repeat(v0[stop - 1 : stop], pad, axis=0)])
         q, v, ok = _rollouts(model, jnp.asarray(q_chunk), jnp.asarray(v_chunk), grid, integrator)
         q, v, ok = np.array(q), np.array(v), np.array(ok)
-        chunk_status = np.where(ok, 0, 1)
+        chunk_status = np.where(ok, RolloutStatus.SOLVED, RolloutStatus.FALLBACK)
         for index in np.flatnonzero(~ok):
             q_f, v_f, ok_f = _rollouts(model, jnp.asarray(q_chunk[index : index + 1]), jnp.asarray(v_chunk[index : index + 1]), grid, FALLBACK_INTEGRATOR)
             q[index], v[index] = np.asarray(q_f[0]), np.asarray(v_f[0])
             if not (bool(ok_f[0]) and np.all(np.isfinite(q[index])) and np.all(np.isfinite(v[index]))):
-                chunk_status[index] = 2
+                chunk_status[index] = RolloutStatus.FAILED
         qs.append(q[: stop - start])
         vs.append(v[: stop - start])
         status.append(chunk_status[: stop - start])
@@ -144,9 +157,9 @@ def evaluate(
         "system": dataset.metadata["system"]["name"],
         "system_parameters": dataset.metadata["system"]["parameters"],
         **scored["metrics"],
-        "fallback_rollouts": int(np.sum(status == 1)),
-        "failed_rollouts": int(np.sum(status == 2)),
-        "flagged_trajectories": np.flatnonzero(status > 0).tolist(),
+        "fallback_rollouts": int(np.sum(status == RolloutStatus.FALLBACK)),
+        "failed_rollouts": int(np.sum(status == RolloutStatus.FAILED)),
+        "flagged_trajectories": np.flatnonzero(status != RolloutStatus.SOLVED).tolist(),
         "integrator": integrator.describe(),
     }
     if isinstance(model, ConstrainedLagrangian):
