@@ -18,8 +18,9 @@ FLOORS = (  # lowest first; keep in step with docs/architecture.md
      "mdann.data"),
     ("mdann.checkpoint",),
     ("mdann.train", "mdann.control", "mdann.metrics"),
+    ("mdann.runs", "mdann.figures"),
     ("mdann.experiments",),
-    ("mdann.figures", "mdann.report"),
+    ("mdann.report",),
     ("mdann.reproduce",),
     ("mdann.cli", "mdann.__main__", "mdann"),
 )
@@ -102,5 +103,5 @@ def test_the_checks_catch_an_upward_import_and_a_cycle(tmp_path, monkeypatch):
     monkeypatch.setattr(sys.modules[__name__], "SOURCE", tmp_path)
     graph = import_graph()
     assert graph == {"mdann.errors": {"mdann.reproduce"}, "mdann.reproduce": {"mdann.errors"}}
-    assert upward_imports(graph) == ["mdann.errors (floor 0) imports mdann.reproduce (floor 8)"]
+    assert upward_imports(graph) == ["mdann.errors (floor 0) imports mdann.reproduce (floor 9)"]
     assert first_cycle(graph) == ["mdann.errors", "mdann.reproduce", "mdann.errors"]

@@ -50,7 +50,7 @@ def test_help_and_version_do_not_import_jax():
         "    with contextlib.redirect_stdout(io.StringIO()):\n"
         "        try: main(arguments)\n"
         "        except SystemExit as stop: assert stop.code == 0, arguments\n"
-        "print(sorted(m for m in ('jax', 'equinox', 'diffrax', 'numpy') if m in sys.modules))\n"
+        "print(sorted(m for m in ('jax', 'equinox', 'diffrax', 'optax', 'numpy', 'matplotlib') if m in sys.modules))\n"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert result.stdout.strip() == "[]"

@@ -19,8 +19,9 @@ from mdann.reproduce import (
     EXPERIMENTS, MODEL_ORDER, PrepareTask, TaskQueue, TrainingTask, prepare_setting, preset, reproduce, training_config,
 )
 from mdann.rollout import Integrator
-from mdann.report import _code_revisions, median_step_seconds, pending, training_wall_time
-from mdann.train import CHECKPOINT, read_checkpoint_header
+from mdann.report import _code_revisions, pending
+from mdann.runs import Layout, median_step_seconds, training_wall_time
+from mdann.checkpoint import CHECKPOINT, read_checkpoint_header
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -155,7 +156,7 @@ def test_unfinished_training_is_resumed_from_its_checkpoint(tmp_path):
     half = chosen.steps // 2
     train(load_dataset(data), training_config(task), task.run, until=half, report=lambda line: None, progress=False)
     assert read_checkpoint_header(tmp_path / "runs" / setting.key / "node" / CHECKPOINT)["step"] == half
-    waiting = pending(tmp_path, ["table1"], dataclasses.asdict(chosen), [f"{setting.key} · clnn: training diverged"])
+    waiting = pending(Layout(tmp_path), ["table1"], dataclasses.asdict(chosen), [f"{setting.key} · clnn: training diverged"])
     assert waiting == {"table1": {
         "node": f"unfinished: step {half} of {chosen.steps}", "mechanics-nn": "not started",
         "clnn": "failed in the last sitting: training diverged", "mdann": "not started",
@@ -202,7 +203,7 @@ def test_pending_mast_deployments_say_why(tmp_path):
     chosen = dataclasses.asdict(preset("quick"))
     (tmp_path / "mast" / "n=5").mkdir(parents=True)
     (tmp_path / "mast" / "n=5" / "exact.json").write_text(json.dumps({"units": 5, "control": "exact"}))
-    waiting = pending(tmp_path, ["table3"], chosen, ["mast n=5 · learned: the control training diverged"])
+    waiting = pending(Layout(tmp_path), ["table3"], chosen, ["mast n=5 · learned: the control training diverged"])
     assert waiting == {"table3": {
         "5": {"learned": "failed in the last sitting: the control training diverged"},
         "10": {"exact": "not yet deployed"}, "15": {"exact": "not yet deployed"},

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -10,6 +11,7 @@ import os
 import pytest
 
 from mdann import reproduce as reproduce_module
+from mdann.experiments import EXPERIMENTS
 from mdann.reproduce import reproduce
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -28,6 +30,30 @@ def test_stiffness_sweep_results_and_box_plot(tmp_path):
 
     masses = sorted(read_sidecar(path)["system"]["parameters"]["m2"] for path in (tmp_path / "data").iterdir())
     assert masses == [100.0, 200.0, 300.0, 400.0]
+
+
+def test_a_sweep_of_the_coupled_pendulums_spring_constant_is_one_experiment_instance(tmp_path, monkeypatch, capsys):
+    """The coupling sweep is a ParameterSweep over k: its datasets, results keyed by k, the report's
+    tables, the console table and the box plot all follow from the instance (run here at two values)."""
+    from mdann.cli import _print_results
+    from mdann.data import read_sidecar
+
+    coupling = EXPERIMENTS["coupling"]
+    assert [setting.key for setting in coupling.settings] == ["coupled-pendulum-k=2.5", "coupled-pendulum-k=10", "coupled-pendulum-k=40"]
+    monkeypatch.setitem(EXPERIMENTS, "coupling", dataclasses.replace(coupling, values=(5.0, 20.0)))
+    results = reproduce(["coupling"], "smoke", tmp_path, models=["node"], say=lambda line: None)
+    assert set(results["coupling"]) == {"node"} and set(results["coupling"]["node"]) == {"5", "20"}
+    assert set(results["evaluation_floor"]["coupling"]) == {"5", "20"}
+    springs = sorted(read_sidecar(path)["system"]["parameters"]["k"] for path in (tmp_path / "data").iterdir())
+    assert springs == [5.0, 20.0]
+    section = (tmp_path / "report.md").read_text().split("## Coupling sweep", 1)[1]
+    assert "| k | NODE | exact dynamics, same solver |" in section and "| 20 | " in section and "Paper:" not in section
+    assert "![coupling_boxplot.png](figures/coupling_boxplot.png)" in section
+    assert (tmp_path / "figures" / "coupling_boxplot.png").read_bytes()[:8] == PNG_MAGIC
+    capsys.readouterr()
+    _print_results(results, ["coupling"])
+    printed = capsys.readouterr().out.splitlines()
+    assert printed[2].startswith("MSE_E (J²) by k") and printed[3].startswith("5 ") and printed[4].startswith("20 ")
 
 
 def test_table3_smoke_reports_the_exact_deployments(tmp_path):

@@ -11,11 +11,14 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+from typing import TYPE_CHECKING
 
 from mdann.errors import MdannError
 
 LOCK_FILE = ".lock"
+
+if TYPE_CHECKING:
+    import numpy as np
 
 
 def _umask() -> int:
@@ -78,6 +81,8 @@ def read_json_or_none(path: str | os.PathLike) -> Any | None:
 
 def npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
     """The bytes of an uncompressed ``.npz`` archive holding ``arrays``."""
+    import numpy as np
+
     buffer = io.BytesIO()
     np.savez(buffer, **arrays)
     return buffer.getvalue()

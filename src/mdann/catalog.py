@@ -11,6 +11,10 @@ from collections.abc import Iterable
 SYSTEM_NAMES = ("double-pendulum", "coupled-pendulum", "chain-pendulum")
 MODEL_NAMES = ("node", "mechanics-nn", "clnn", "mdann")
 SOLVER_NAMES = ("dopri8", "dopri5", "tsit5", "bosh3", "kvaerno5")
+LABELS = {  # how tables and figures name the methods, the ground truth and the exact dynamics' row
+    "node": "NODE", "mechanics-nn": "MechanicsNN", "clnn": "CLNN", "mdann": "MDANN", "truth": "ground truth",
+    "exact": "exact dynamics, same solver",
+}
 
 
 def require_same_names(registry: str, names: Iterable[str], catalog: tuple[str, ...]) -> None:

@@ -180,7 +180,8 @@ def build_parser() -> argparse.ArgumentParser:
         "reproduce",
         help="run the paper's experiments: datasets, the four methods, evaluation, the mast, report and figures",
         description=(
-            "Reproduce EXPERIMENT (table1, table2, stiffness, table3 or all) with the budget of --preset into DIR: "
+            "Reproduce EXPERIMENT (the paper's table1, table2, stiffness, table3, or all four; or coupling, a sweep of the "
+            "coupled pendulum's spring constant that the paper does not have) with the budget of --preset into DIR: "
             "report.md, results.json, figures/. Run the same command again to resume an interrupted reproduction."
         ),
     )
@@ -411,61 +412,13 @@ def command_predict(args: argparse.Namespace) -> int:
 
 
 def _print_results(results: dict[str, Any], names: list[str]) -> None:
-    from mdann.figures import LABELS
-    from mdann.report import CARRIED_FILE, carried_mark as mark, pending_summary
-    from mdann.experiments import EXPERIMENTS, MODEL_ORDER
-
-    def cell(stats: dict[str, Any] | None) -> str:
-        return "—" if not stats or stats.get("mean") is None else f"{stats['mean']:.2e} ± {stats['std']:.1e}"
+    from mdann.experiments import EXPERIMENTS
+    from mdann.runs import CARRIED_FILE
 
     for name in names:
-        table = results.get(name, {})
         print(f"\n{EXPERIMENTS[name].title}")
-        if name == "table3":
-            print(f"{'n':<4}{'control':<9}{'max height':>12}{'paper':>8}{'max speed err':>15}{'paper':>8}{'max |Φ|':>10}{'paper':>9}")
-            for units, entry in table.items():
-                reported = entry.get("paper", {})
-                for control in ("exact", "learned"):
-                    if control in entry:
-                        row = entry[control]
-                        print(
-                            f"{units:<4}{control:<9}{row['max_height']:>12.4f}{reported.get('max_height', '—')!s:>8}"
-                            f"{row['max_speed_error']:>15.2e}{reported.get('speed_error', '—')!s:>8}"
-                            f"{row['max_constraint_error']:>10.1e}{reported.get('constraint_error', '—')!s:>9}"
-                        )
-            for units, statuses in results.get("pending", {}).get(name, {}).items():
-                for control, status in statuses.items():
-                    print(f"{units:<4}{control:<9}  {status}")
-            continue
-        floor = results.get("evaluation_floor", {}).get(name, {})
-        if name == "stiffness":
-            masses = sorted({float(m) for by_mass in table.values() for m in by_mass})
-            print(f"{'MSE_E (J²) by m2':<16}" + "".join(f"{LABELS[m]:>22}" for m in MODEL_ORDER if m in table) + f"{'exact, same solver':>22}")
-            for mass in masses:
-                print(f"{mass:<16g}" + "".join(f"{cell((e := table[m].get(f'{mass:g}', {})).get('mse_e')) + mark(e):>22}" for m in MODEL_ORDER if m in table)
-                      + f"{cell(floor.get(f'{mass:g}', {}).get('mse_e')):>22}")
-            waiting = results.get("pending", {}).get(name, {})
-            for model in MODEL_ORDER:
-                if model in waiting:
-                    print(f"  {LABELS[model]}, m2 = {pending_summary(waiting[model])}")
-            continue
-        tight = any("tight" in entry for entry in [*table.values(), floor])  # the paper preset's second evaluation
-        print(f"{'method':<13}{'MSE_q ours':>22}{'MSE_q paper':>22}{'MSE_E ours':>22}{'MSE_E paper':>22}"
-              + (f"{'MSE_E tight solver':>22}" if tight else ""))
-        for model in MODEL_ORDER:
-            entry = table.get(model)
-            if entry is None:
-                print(f"{LABELS[model]:<13}  {results.get('pending', {}).get(name, {}).get(model, 'not run')}")
-                continue
-            reported = entry.get("paper", {})
-            print(
-                f"{LABELS[model] + mark(entry):<13}{cell(entry.get('mse_q')):>22}{cell(reported.get('mse_q')):>22}"
-                f"{cell(entry.get('mse_e')):>22}{cell(reported.get('mse_e')):>22}"
-                + (f"{cell(entry.get('tight', {}).get('mse_e')):>22}" if tight else "")
-            )
-        if floor:  # the exact dynamics through the same evaluation solver: what the solver alone leaves
-            print(f"{'exact (floor)':<13}{cell(floor.get('mse_q')):>22}{'':>22}{cell(floor.get('mse_e')):>22}"
-                  + (f"{'':>22}{cell(floor.get('tight', {}).get('mse_e')):>22}" if tight else ""))
+        for line in EXPERIMENTS[name].console(results):
+            print(line)
     if results.get("carried_from"):
         print(f"\n†: carried ({CARRIED_FILE}) from {results['carried_from']}")
 

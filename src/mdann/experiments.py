@@ -1,16 +1,42 @@
-"""The paper's experiments as data: budgets (presets), settings (a system with fixed parameters)
-and experiments (which settings a table or figure trains every method on).
+"""The experiments of a reproduction as objects: each owns its settings (the datasets it trains every
+method on), how its results are collected from a reproduction directory, what is still pending,
+its figures, its section of ``report.md`` and its console table. The paper's Tables 1–3 and the
+stiffness sweep are instances (:data:`EXPERIMENTS`); a new table or sweep is a new instance.
 
-This floor imports nothing of JAX and nothing of the runner or the report, which both build on it.
+Three kinds: :class:`MethodTable` (every method on one setting), :class:`ParameterSweep` (every
+method on a system at several values of one parameter), :class:`MastDeployment` (the scissor mast).
+This floor imports no JAX (``mdann --help`` lists the presets and experiments); the runner and the
+report build on it.
 """
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 from collections.abc import Sequence
+from typing import Any, ClassVar
 
-from mdann.catalog import MODEL_NAMES
+from mdann import _io, paper
+from mdann.catalog import LABELS, MODEL_NAMES
 from mdann.errors import ConfigurationError
+from mdann.runs import (
+    CARRIED_FILE,
+    FLOOR,
+    Layout,
+    Setting,
+    box_values,
+    carried_entry,
+    carried_mark,
+    carried_means,
+    failure_status,
+    floor_entry,
+    has_metrics,
+    mast_results,
+    paper_entry,
+    pending_summary,
+    run_entry,
+    run_status,
+)
 
 MODEL_ORDER = MODEL_NAMES  # the order of the tables' rows
 STIFFNESS_MASSES = (100.0, 200.0, 300.0, 400.0)
@@ -45,36 +71,469 @@ PRESETS = {
 }
 
 
+# --------------------------------------------------------------------------------------------------
+# Formatting shared by the sections
+
+
+def _value(stats: dict[str, float] | None, mark: str = "") -> str:
+    if not stats or stats.get("mean") is None:
+        return "—"
+    return f"{stats['mean']:.3e} ± {stats['std']:.2e}{mark}"
+
+
+def _cell(stats: dict[str, Any] | None) -> str:
+    """A console table's ``mean ± std``."""
+    return "—" if not stats or stats.get("mean") is None else f"{stats['mean']:.2e} ± {stats['std']:.1e}"
+
+
+def _carried_note(entries: list[dict[str, Any]], source: str | None) -> list[str]:
+    """The footnote of a section where any of ``entries`` is carried."""
+    if not any(entry.get("carried") for entry in entries):
+        return []
+    return [f"† Carried ({CARRIED_FILE}) from {source}: the summary of a finished run whose directory was lost; "
+            "its per-trajectory values and curves were not kept (the box plot marks its mean with a diamond; a table's "
+            "figures are those drawn when its curves existed).", ""]
+
+
+def _ratio(ours: dict[str, float] | None, theirs: dict[str, float] | None) -> str:
+    if not ours or not theirs or ours.get("mean") is None or not theirs["mean"]:
+        return "—"
+    return f"{ours['mean'] / theirs['mean']:.2g}×"
+
+
+def _tight_heading(entries: list[dict[str, Any]]) -> str:
+    integrator = next(entry["tight"].get("integrator", "a tighter solver") for entry in entries)
+    return f"Evaluated again with {integrator} (not SPEC's solver; the paper preset only), mean ± std over test trajectories:"
+
+
+def _label(model: str, entry: dict[str, Any]) -> str:
+    return LABELS[model] + carried_mark(entry)
+
+
+def _tight_table(table: dict[str, Any], floor: dict[str, Any]) -> list[str]:
+    """The methods' and the exact dynamics' errors with the tight evaluation solver, where evaluated."""
+    rows = [(_label(m, table[m]), table[m]) for m in MODEL_ORDER if "tight" in table.get(m, {})]
+    if "tight" in floor:
+        rows.append((LABELS[FLOOR], floor))
+    if not rows:
+        return []
+    lines = ["", _tight_heading([entry for _, entry in rows]), "",
+             "| method | MSE_q (m²) | MSE_E (J²) | MSE_q first 5 s | MSE_E first 5 s | RK4 fallbacks / failed |", "|---|---|---|---|---|---|"]
+    for label, entry in rows:
+        tight = entry["tight"]
+        lines.append(f"| {label} | " + " | ".join(_value(tight.get(k)) for k in ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s"))
+                     + f" | {tight.get('fallback_rollouts', 0)} / {tight.get('failed_rollouts', 0)} |")
+    return lines
+
+
+FLOOR_NOTE = (
+    "The last row is the exact dynamics (true mass matrix and potential) rolled out by the same evaluation "
+    "integrator as the methods: the error the integrator alone leaves. An entry near it measures the evaluation "
+    "solver more than the method (errors of a model and of the solver can also partly cancel)."
+)
+
+
+def _step_times(entry: dict[str, Any]) -> str:
+    median, mean = entry.get("train_median_seconds_per_step"), entry.get("train_seconds_per_step")
+    return " / ".join("—" if value is None else f"{value:.3f}" for value in (median, mean))
+
+
+def _curves(path) -> dict[str, Any] | None:
+    """The arrays of a run's ``curves.npz`` (None without one)."""
+    if not path.exists():
+        return None
+    import numpy as np
+
+    with np.load(path) as archive:
+        return {key: archive[key] for key in archive.files}
+
+
+# --------------------------------------------------------------------------------------------------
+# The experiments
+
+
 @dataclasses.dataclass(frozen=True)
-class Setting:
-    """One benchmark system with fixed parameters: one dataset, one training per method."""
+class AbstractExperiment(abc.ABC):
+    """One table or figure of a reproduction. ``settings`` are the datasets every method is trained
+    on; the methods return plain data shaped as in ``results.json``."""
 
-    system: str
-    parameters: tuple[tuple[str, float], ...] = ()
-
-    @property
-    def key(self) -> str:
-        return "-".join([self.system] + [f"{name}={value:g}" for name, value in self.parameters])
-
-
-@dataclasses.dataclass(frozen=True)
-class Experiment:
     name: str
     title: str
-    settings: tuple[Setting, ...]
+    deploys_mast: ClassVar[bool] = False
+
+    @property
+    @abc.abstractmethod
+    def settings(self) -> tuple[Setting, ...]:
+        """The settings whose datasets this experiment trains every method on (none for the mast)."""
+
+    @abc.abstractmethod
+    def collect(self, layout: Layout, carried: dict[str, Any] | None) -> tuple[dict[str, Any], Any]:
+        """``(table, per-trajectory data for the figures or None)`` from what ``layout`` holds."""
+
+    @abc.abstractmethod
+    def floor(self, layout: Layout) -> dict[str, Any] | None:
+        """The exact dynamics' entry (scored like a model by the evaluation solver), None before it exists."""
+
+    @abc.abstractmethod
+    def pending(self, layout: Layout, preset: dict[str, Any], failures: list[str], carried: dict[str, Any] | None) -> dict[str, Any]:
+        """The status of every cell without a result, shaped like the table; empty once complete."""
+
+    @abc.abstractmethod
+    def draw_figures(self, layout: Layout, table: dict[str, Any], per_trajectory: Any) -> list[str]:
+        """Draw this experiment's figures into ``layout.figures``; the file names, in order."""
+
+    @abc.abstractmethod
+    def markdown(self, table: dict[str, Any], files: list[str], seeds: int, waiting: dict[str, Any], floor: dict[str, Any],
+                 carried_source: str | None) -> list[str]:
+        """This experiment's section of ``report.md``."""
+
+    @abc.abstractmethod
+    def console(self, results: dict[str, Any]) -> list[str]:
+        """The table that ``mdann reproduce`` prints, from ``results.json``'s contents."""
+
+    def _method_statuses(self, layout: Layout, setting: Setting, preset: dict[str, Any], failures: list[str],
+                         carried: dict[str, Any] | None) -> dict[str, str]:
+        """``{method: status}`` of the methods of ``setting`` that have neither metrics nor a carried entry."""
+        statuses = {}
+        for model in MODEL_ORDER:
+            if has_metrics(layout, setting, model) or carried_entry(carried, setting, model) is not None:
+                continue
+            statuses[model] = run_status(layout, setting, model, preset["steps"], failures)
+        return statuses
 
 
-EXPERIMENTS = {
-    "table1": Experiment("table1", "Table 1: coupled pendulum (m1 = 100, m2 = m3 = 1, k = 10)", (Setting("coupled-pendulum"),)),
-    "table2": Experiment("table2", "Table 2: double pendulum (m1 = 1, m2 = 100)", (Setting("double-pendulum", (("m2", 100.0),)),)),
-    "stiffness": Experiment(
-        "stiffness",
-        "Figure 7: stiffness sweep, double pendulum m2 = 100, 200, 300, 400",
-        tuple(Setting("double-pendulum", (("m2", mass),)) for mass in STIFFNESS_MASSES),
-    ),
+@dataclasses.dataclass(frozen=True)
+class MethodTable(AbstractExperiment):
+    """Every method on one setting, beside the paper's reported values (``reported``: method ->
+    metric -> (mean, std)); Tables 1 and 2."""
+
+    setting: Setting
+    reported: dict[str, dict[str, tuple[float, float]]] | None = None
+
+    @property
+    def settings(self) -> tuple[Setting, ...]:
+        return (self.setting,)
+
+    def collect(self, layout, carried):
+        table = {}
+        for model in MODEL_ORDER:
+            entry = run_entry(layout, self.setting, model, carried)
+            if entry is None:
+                continue
+            reported = paper_entry(self.reported, model)
+            if reported:
+                entry["paper"] = reported
+            table[model] = entry
+        return table, None
+
+    def floor(self, layout):
+        return floor_entry(layout, self.setting)
+
+    def pending(self, layout, preset, failures, carried):
+        return self._method_statuses(layout, self.setting, preset, failures, carried)
+
+    def draw_figures(self, layout, table, per_trajectory):
+        """A table whose methods include a carried one keeps the figures already on disk (drawn when
+        that run's curves existed) rather than redrawing them without it."""
+        directory = layout.figures
+        if any(entry.get("carried") for entry in table.values()):
+            return [file for file in (f"{self.name}_trajectories.png", f"{self.name}_accumulated_error.png") if (directory / file).exists()]
+        curves = {model: c for model in MODEL_ORDER if (c := _curves(layout.run(self.setting, model) / "curves.npz")) is not None}
+        if not curves:
+            return []
+        from mdann import figures
+        from mdann.data import load_dataset
+
+        truth = load_dataset(layout.data(self.setting)).test
+        files = []
+        path = directory / f"{self.name}_trajectories.png"
+        figures.trajectory_figure(truth.t, truth.q[0], {m: c["example_q"] for m, c in curves.items()}, path,
+                                  title=f"{self.title}: test trajectory 1")
+        files.append(path.name)
+        floor_curves = _curves(layout.floor(self.setting) / "curves.npz")
+        if floor_curves is not None:
+            curves[FLOOR] = floor_curves
+        path = directory / f"{self.name}_accumulated_error.png"
+        figures.accumulated_error_figure(curves, path, title=f"{self.title}: mean over test trajectories")
+        files.append(path.name)
+        return files
+
+    def markdown(self, table, files, seeds, waiting, floor, carried_source):
+        lines = [f"## {self.title}", "",
+                 "| method | MSE_q (m²) ours | paper | ours / paper | MSE_E (J²) ours | paper | ours / paper "
+                 "| MSE_q first 5 s | MSE_E first 5 s | max abs Φ | RK4 fallbacks / failed | training s/step: median / mean |",
+                 "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for model in MODEL_ORDER:
+            entry = table.get(model)
+            if entry is None:
+                lines.append(f"| {LABELS[model]} | {waiting.get(model, 'not run')} | | | | | | | | | | |")
+                continue
+            reported = entry.get("paper", {})
+            violation = entry.get("max_constraint_violation")
+            lines.append(
+                f"| {_label(model, entry)} | {_value(entry.get('mse_q'))} | {_value(reported.get('mse_q'))} "
+                f"| {_ratio(entry.get('mse_q'), reported.get('mse_q'))} | {_value(entry.get('mse_e'))} "
+                f"| {_value(reported.get('mse_e'))} | {_ratio(entry.get('mse_e'), reported.get('mse_e'))} "
+                f"| {_value(entry.get('mse_q_5s'))} | {_value(entry.get('mse_e_5s'))} "
+                f"| {'—' if model in ('node', 'mechanics-nn') or violation is None else f'{violation:.1e}'} "
+                f"| {entry.get('fallback_rollouts', 0)} / {entry.get('failed_rollouts', 0)} "
+                f"| {_step_times(entry)} |"
+            )
+        if floor:
+            lines.append(
+                f"| {LABELS[FLOOR]} | {_value(floor.get('mse_q'))} | | | {_value(floor.get('mse_e'))} | | "
+                f"| {_value(floor.get('mse_q_5s'))} | {_value(floor.get('mse_e_5s'))} | {floor.get('max_constraint_violation', 0):.1e} "
+                f"| {floor.get('fallback_rollouts', 0)} / {floor.get('failed_rollouts', 0)} | |"
+            )
+            lines += ["", FLOOR_NOTE]
+        lines += _tight_table(table, floor)
+        lines.append("")
+        lines += _carried_note(list(table.values()), carried_source)
+        if seeds > 1:
+            lines += ["Across seeds (mean ± std of the per-seed trajectory means):", "",
+                      "| method | MSE_q | MSE_E | MSE_q first 5 s | MSE_E first 5 s |", "|---|---|---|---|---|"]
+            for model in MODEL_ORDER:
+                entry = table.get(model, {})
+                if "mse_q_across_seeds" in entry:
+                    lines.append(
+                        f"| {LABELS[model]} | " + " | ".join(_value(entry.get(f"{k}_across_seeds")) for k in ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s")) + " |"
+                    )
+            lines.append("")
+        lines += [f"![{file}](figures/{file})" for file in files]
+        return lines + [""]
+
+    def console(self, results):
+        table = results.get(self.name, {})
+        floor = results.get("evaluation_floor", {}).get(self.name, {})
+        tight = any("tight" in entry for entry in [*table.values(), floor])  # the paper preset's second evaluation
+        lines = [f"{'method':<13}{'MSE_q ours':>22}{'MSE_q paper':>22}{'MSE_E ours':>22}{'MSE_E paper':>22}"
+                 + (f"{'MSE_E tight solver':>22}" if tight else "")]
+        for model in MODEL_ORDER:
+            entry = table.get(model)
+            if entry is None:
+                lines.append(f"{LABELS[model]:<13}  {results.get('pending', {}).get(self.name, {}).get(model, 'not run')}")
+                continue
+            reported = entry.get("paper", {})
+            lines.append(
+                f"{LABELS[model] + carried_mark(entry):<13}{_cell(entry.get('mse_q')):>22}{_cell(reported.get('mse_q')):>22}"
+                f"{_cell(entry.get('mse_e')):>22}{_cell(reported.get('mse_e')):>22}"
+                + (f"{_cell(entry.get('tight', {}).get('mse_e')):>22}" if tight else "")
+            )
+        if floor:  # the exact dynamics through the same evaluation solver: what the solver alone leaves
+            lines.append(f"{'exact (floor)':<13}{_cell(floor.get('mse_q')):>22}{'':>22}{_cell(floor.get('mse_e')):>22}"
+                         + (f"{'':>22}{_cell(floor.get('tight', {}).get('mse_e')):>22}" if tight else ""))
+        return lines
+
+
+@dataclasses.dataclass(frozen=True)
+class ParameterSweep(AbstractExperiment):
+    """Every method on ``system`` at each of ``values`` of its parameter ``parameter`` (the others at
+    ``fixed``); the stiffness sweep of Figure 7 is the double pendulum over m2. Results are keyed by
+    the value as ``f"{value:g}"``."""
+
+    system: str
+    parameter: str
+    values: tuple[float, ...]
+    unit: str = ""
+    fixed: tuple[tuple[str, float], ...] = ()
+    claims: str | None = None  # what the paper says of this sweep, quoted under its tables
+
+    @property
+    def settings(self) -> tuple[Setting, ...]:
+        return tuple(Setting(self.system, (*self.fixed, (self.parameter, value))) for value in self.values)
+
+    def _key(self, setting: Setting) -> str:
+        return f"{dict(setting.parameters)[self.parameter]:g}"
+
+    def collect(self, layout, carried):
+        table: dict[str, Any] = {}
+        boxes: dict[str, Any] = {}
+        for model in MODEL_ORDER:
+            for setting in self.settings:
+                entry = run_entry(layout, setting, model, carried)
+                if entry is None:
+                    continue
+                table.setdefault(model, {})[self._key(setting)] = entry
+                value = dict(setting.parameters)[self.parameter]
+                boxes.setdefault(model, {})[value] = carried_means(entry) if entry.get("carried") else box_values(layout.run(setting, model))
+        for setting in self.settings:
+            if boxes and floor_entry(layout, setting) is not None:
+                boxes.setdefault(FLOOR, {})[dict(setting.parameters)[self.parameter]] = box_values(layout.floor(setting))
+        return table, boxes
+
+    def floor(self, layout):
+        entries = {self._key(setting): entry for setting in self.settings if (entry := floor_entry(layout, setting)) is not None}
+        return entries or None
+
+    def pending(self, layout, preset, failures, carried):
+        cells: dict[str, Any] = {}
+        for setting in self.settings:
+            for model, status in self._method_statuses(layout, setting, preset, failures, carried).items():
+                cells.setdefault(model, {})[self._key(setting)] = status
+        return cells
+
+    def draw_figures(self, layout, table, per_trajectory):
+        if not per_trajectory:
+            return []
+        from mdann import figures
+
+        path = layout.figures / f"{self.name}_boxplot.png"
+        figures.stiffness_figure(per_trajectory, path, title=self.title + " (per-trajectory errors, 15 s)",
+                                 axis_label=f"{self.parameter} ({self.unit})" if self.unit else self.parameter)
+        return [path.name]
+
+    def markdown(self, table, files, seeds, waiting, floor, carried_source):
+        lines = [f"## {self.title}", ""]
+        values = sorted({float(v) for by_value in table.values() for v in by_value})
+        header = f"| {self.parameter} | " + " | ".join(LABELS[m] for m in MODEL_ORDER if m in table) + f" | {LABELS[FLOOR]} |"
+        rule = "|---" * (2 + sum(m in table for m in MODEL_ORDER)) + "|"
+        for key, label in (("mse_e", "MSE_E (J², 15 s)"), ("mse_q", "MSE_q (m², 15 s)"), ("mse_q_5s", "MSE_q (m², first 5 s)")):
+            lines += [f"{label}, mean ± std over test trajectories:", "", header, rule]
+            for value in values:
+                cells = [_value((entry := table[m].get(f"{value:g}", {})).get(key), carried_mark(entry)) for m in MODEL_ORDER if m in table]
+                lines.append(f"| {value:g} | " + " | ".join(cells) + f" | {_value(floor.get(f'{value:g}', {}).get(key))} |")
+            lines.append("")
+        lines += [FLOOR_NOTE.replace("The last row", "The last column"), ""]
+        tight_entries = [by_value[f"{v:g}"] for by_value in [*table.values(), floor] for v in values if "tight" in by_value.get(f"{v:g}", {})]
+        if tight_entries:
+            lines += [_tight_heading(tight_entries).replace("mean ± std", "MSE_E (J², 15 s), mean ± std"), "", header, rule]
+            for value in values:
+                cells = [_value((entry := table[m].get(f"{value:g}", {})).get("tight", {}).get("mse_e"), carried_mark(entry))
+                         for m in MODEL_ORDER if m in table]
+                cells.append(_value(floor.get(f"{value:g}", {}).get("tight", {}).get("mse_e")))
+                lines.append(f"| {value:g} | " + " | ".join(cells) + " |")
+            lines.append("")
+        missing = [f"- {LABELS[m]}, {self.parameter} = {pending_summary(waiting[m])}" for m in MODEL_ORDER if m in waiting]
+        if missing:
+            lines += ["Not yet in these tables:", "", *missing, ""]
+        lines += _carried_note([entry for by_value in table.values() for entry in by_value.values()], carried_source)
+        if self.claims:
+            lines += [f"Paper: {self.claims}", ""]
+        lines += [f"![{file}](figures/{file})" for file in files]
+        return lines + [""]
+
+    def console(self, results):
+        table = results.get(self.name, {})
+        floor = results.get("evaluation_floor", {}).get(self.name, {})
+        values = sorted({float(v) for by_value in table.values() for v in by_value})
+        lines = [f"{f'MSE_E (J²) by {self.parameter}':<16}" + "".join(f"{LABELS[m]:>22}" for m in MODEL_ORDER if m in table)
+                 + f"{'exact, same solver':>22}"]
+        for value in values:
+            lines.append(f"{value:<16g}" + "".join(f"{_cell((e := table[m].get(f'{value:g}', {})).get('mse_e')) + carried_mark(e):>22}"
+                                                   for m in MODEL_ORDER if m in table)
+                         + f"{_cell(floor.get(f'{value:g}', {}).get('mse_e')):>22}")
+        waiting = results.get("pending", {}).get(self.name, {})
+        for model in MODEL_ORDER:
+            if model in waiting:
+                lines.append(f"  {LABELS[model]}, {self.parameter} = {pending_summary(waiting[model])}")
+        return lines
+
+
+@dataclasses.dataclass(frozen=True)
+class MastDeployment(AbstractExperiment):
+    """The scissor mast deployed at 0.3 m/s for the preset's unit counts, by exact inverse dynamics and
+    by the learned control (Table 3); ``reported``: units -> the paper's values."""
+
+    reported: dict[int, dict[str, float]] = dataclasses.field(default_factory=dict)
+    deploys_mast: ClassVar[bool] = True
+    CONTROLS: ClassVar[tuple[str, ...]] = ("exact", "learned")
+
+    @property
+    def settings(self) -> tuple[Setting, ...]:
+        return ()
+
+    @staticmethod
+    def deployments(preset: Any) -> list[tuple[str, int]]:
+        """``(control, units)`` of every deployment of a preset (a :class:`Preset` or its JSON dict)."""
+        record = dataclasses.asdict(preset) if dataclasses.is_dataclass(preset) else preset
+        return [(control, n) for control, units in (("exact", record["mast_units"]), ("learned", record["learned_mast_units"])) for n in units]
+
+    def collect(self, layout, carried):
+        return mast_results(layout, self.reported), None
+
+    def floor(self, layout):
+        return None
+
+    def pending(self, layout, preset, failures, carried):
+        cells: dict[str, Any] = {}
+        for control, n in self.deployments(preset):
+            if _io.read_json_or_none(layout.mast(n, control)) is None:
+                status = failure_status(f"mast n={n} · {control}", failures) or "not yet deployed"
+                cells.setdefault(str(n), {})[control] = status
+        return cells
+
+    def draw_figures(self, layout, table, per_trajectory):
+        return sorted(path.name for path in layout.figures.glob(f"{self.name}_*.png"))  # drawn by each deployment
+
+    def markdown(self, table, files, seeds, waiting, floor, carried_source):
+        lines = [
+            f"## {self.title}", "",
+            "| n | control | max height (m) | paper | deployment time (s) | max speed error (m/s) | paper | max abs Φ "
+            "| paper (constraint error) | max abs Φ̇ | max abs Φ̈ | max abs u − exact (N) | wall s |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for units, entry in table.items():
+            reported = entry.get("paper", {})
+            for control in self.CONTROLS:
+                row = entry.get(control)
+                if row is None:
+                    continue
+                difference = row.get("max_abs_u_difference_to_exact", row.get("max_abs_u_error_closed_form"))
+                lines.append(
+                    f"| {units} | {control} | {row['max_height']:.6f} | {reported.get('max_height', '—')} "
+                    f"| {row['deployment_time']:.6f} | {row['max_speed_error']:.2e} | {reported.get('speed_error', '—')} "
+                    f"| {row['max_constraint_error']:.2e} | {reported.get('constraint_error', '—')} "
+                    f"| {row['max_velocity_constraint_error']:.2e} | {row['max_acceleration_constraint_error']:.2e} "
+                    f"| {'—' if difference is None else f'{difference:.2e}'} | {row['wall_seconds'] + row.get('training_seconds', 0.0):.1f} |"
+                )
+        for units, statuses in waiting.items():
+            for control, status in statuses.items():
+                lines.append(f"| {units} | {control} | {status} |" + " |" * 11)
+        lines += [
+            "",
+            "Exact: inverse dynamics with the driving constraint (u from its multiplier; the last column compares it "
+            "with the closed form of MAST.md §5). Learned: u_θ(t), a multiscale network trained through the DAE by "
+            "Adam then L-BFGS, deployed forward without the driving constraint (the last column compares it with the "
+            "exact u). Violations are max-abs over all 19n + 10 rows. The paper's deployment time for n = 5 (15.88 s) "
+            "does not follow from its stated geometry (MAST.md §6); ours is the analytic 14.2256 s.",
+            "",
+        ]
+        lines += [f"![{file}](figures/{file})" for file in files]
+        return lines + [""]
+
+    def console(self, results):
+        lines = [f"{'n':<4}{'control':<9}{'max height':>12}{'paper':>8}{'max speed err':>15}{'paper':>8}{'max |Φ|':>10}{'paper':>9}"]
+        for units, entry in results.get(self.name, {}).items():
+            reported = entry.get("paper", {})
+            for control in self.CONTROLS:
+                if control in entry:
+                    row = entry[control]
+                    lines.append(
+                        f"{units:<4}{control:<9}{row['max_height']:>12.4f}{reported.get('max_height', '—')!s:>8}"
+                        f"{row['max_speed_error']:>15.2e}{reported.get('speed_error', '—')!s:>8}"
+                        f"{row['max_constraint_error']:>10.1e}{reported.get('constraint_error', '—')!s:>9}"
+                    )
+        for units, statuses in results.get("pending", {}).get(self.name, {}).items():
+            for control, status in statuses.items():
+                lines.append(f"{units:<4}{control:<9}  {status}")
+        return lines
+
+
+EXPERIMENTS: dict[str, AbstractExperiment] = {
+    experiment.name: experiment
+    for experiment in (
+        MethodTable("table1", "Table 1: coupled pendulum (m1 = 100, m2 = m3 = 1, k = 10)", setting=Setting("coupled-pendulum"),
+                    reported=paper.TABLE_1),
+        MethodTable("table2", "Table 2: double pendulum (m1 = 1, m2 = 100)", setting=Setting("double-pendulum", (("m2", 100.0),)),
+                    reported=paper.TABLE_2),
+        ParameterSweep("stiffness", "Figure 7: stiffness sweep, double pendulum m2 = 100, 200, 300, 400", system="double-pendulum",
+                       parameter="m2", values=STIFFNESS_MASSES, unit="kg", claims=paper.STIFFNESS_CLAIMS),
+        MastDeployment("table3", "Table 3: scissor mast deployment at 0.3 m/s", reported=paper.TABLE_3),
+        ParameterSweep("coupling", "Coupling sweep (not in the paper): coupled pendulum, spring constant k = 2.5, 10, 40 N/m",
+                       system="coupled-pendulum", parameter="k", values=(2.5, 10.0, 40.0), unit="N/m"),
+    )
 }
-EXPERIMENTS["table3"] = Experiment("table3", "Table 3: scissor mast deployment at 0.3 m/s", ())
-ALL = ("table1", "table2", "stiffness", "table3")
+ALL = ("table1", "table2", "stiffness", "table3")  # the paper's experiments: what `all` runs
 
 
 def resolve_experiments(names: Sequence[str]) -> list[str]:

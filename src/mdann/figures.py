@@ -14,10 +14,8 @@ from typing import Any
 
 import numpy as np
 
-LABELS = {
-    "node": "NODE", "mechanics-nn": "MechanicsNN", "clnn": "CLNN", "mdann": "MDANN", "truth": "ground truth",
-    "exact": "exact dynamics, same solver",
-}
+from mdann.catalog import LABELS
+
 COLORS = {"node": "tab:orange", "mechanics-nn": "tab:green", "clnn": "tab:blue", "mdann": "tab:red", "truth": "black", "exact": "0.35"}
 
 
@@ -134,12 +132,14 @@ def _log_box_statistics(values: np.ndarray) -> dict[str, Any]:
     return {key: (10.0 ** np.asarray(value) if key != "label" else value) for key, value in stats.items()}
 
 
-def stiffness_figure(per_trajectory: Mapping[str, Mapping[float, Mapping[str, list[float]]]], path: Path, *, title: str) -> None:
+def stiffness_figure(
+    per_trajectory: Mapping[str, Mapping[float, Mapping[str, list[float]]]], path: Path, *, title: str, axis_label: str = "m2 (kg)"
+) -> None:
     """Box plots over test trajectories of MSE_E (left), MSE_E with the tight evaluation solver (middle,
-    when any method has ``mse_e_tight``) and MSE_q (right), grouped by m2, one box per method; log
-    y-axis, with the quartiles and whiskers of the log values (errors spanning decades are skewed:
+    when any method has ``mse_e_tight``) and MSE_q (right), grouped by the swept parameter's value
+    (m2 in Figure 7; ``axis_label`` names it), one box per method; log y-axis, with the quartiles and whiskers of the log values (errors spanning decades are skewed:
     linear whiskers would always run down to the smallest value and flag only large ones).
-    ``per_trajectory[method][m2] = {"mse_e": [...], "mse_q": [...], "mse_e_tight": [...]}``; a cell
+    ``per_trajectory[method][value] = {"mse_e": [...], "mse_q": [...], "mse_e_tight": [...]}``; a cell
     known only by its means (``{"means": {"mse_e": ..., ...}}``, a carried result) is a diamond at its mean."""
     plt = _pyplot()
     methods = list(per_trajectory)
@@ -184,7 +184,7 @@ def stiffness_figure(per_trajectory: Mapping[str, Mapping[float, Mapping[str, li
         if means_shown:
             axis.scatter([], [], marker="D", s=30, color="white", edgecolors="black", linewidths=0.6, label="mean only (values not kept)")
         axis.set_xticks(range(len(masses)), [f"{m:g}" for m in masses])
-        axis.set_xlabel("m2 (kg)")
+        axis.set_xlabel(axis_label)
         axis.set_ylabel(unit)
         axis.set_yscale("log")
         axis.grid(True, axis="y", alpha=0.3)

@@ -33,21 +33,20 @@ import numpy as np
 from mdann import _io
 from mdann.errors import ConfigurationError, MdannError
 from mdann.experiments import (  # noqa: F401  (re-exported: the runner's public names)
-    ALL,
     EXPERIMENTS,
     MODEL_ORDER,
     PRESETS,
-    STIFFNESS_MASSES,
-    Experiment,
+    AbstractExperiment,
+    MastDeployment,
     Preset,
     Setting,
     preset,
     resolve_experiments,
 )
+from mdann.report import write_outputs
+from mdann.runs import CARRIED_FILE, INTEGRATOR_FILE, STATE_FILE, Layout, carried_entry, read_carried
 from mdann.rollout import Integrator
 
-STATE_FILE = "reproduce.json"
-INTEGRATOR_FILE = "training_integrator.json"
 
 # Seconds per training step at batch 200, measured (benchmarks/RESULTS.md); used only to order the
 # trainings (longest first) and to estimate the remaining time.
@@ -559,19 +558,16 @@ def _run_tasks(
 
 def _mast_tasks(chosen: Preset, out: Path) -> list[MastTask]:
     return [
-        MastTask(n, control, chosen.control_steps, str(out / "mast" / f"n={n}" / f"{control}.json"), str(out / "figures"))
-        for control, units in (("exact", chosen.mast_units), ("learned", chosen.learned_mast_units))
-        for n in units
+        MastTask(n, control, chosen.control_steps, str(Layout(out).mast(n, control)), str(Layout(out).figures))
+        for control, n in MastDeployment.deployments(chosen)
     ]
 
 
 def carried_models(carried: dict[str, Any], out: Path, setting: Setting, models: Sequence[str]) -> list[str]:
     """Those of ``models`` whose cell of ``setting`` is ``carried`` (``out/carried.json``, see
-    :func:`mdann.report.read_carried`) and has no run directory: they are reported from the record,
+    :func:`mdann.runs.read_carried`) and has no run directory: they are reported from the record,
     not trained again. A run directory (a training started again) takes over from the record."""
-    from mdann.report import carried_entry
-
-    return [m for m in models if carried_entry(carried, setting, m) is not None and not (out / "runs" / setting.key / m).exists()]
+    return [m for m in models if carried_entry(carried, setting, m) is not None and not Layout(out).run(setting, m).exists()]
 
 
 def _run_sitting(
@@ -588,8 +584,6 @@ def _run_sitting(
 ) -> tuple[dict[Setting, dict[str, Any]], list[str]]:
     """One sitting: prepare the datasets, then train, evaluate and deploy on a pool of ``workers``
     (all but the ``carried`` cells)."""
-    from mdann.report import CARRIED_FILE
-
     kept = {setting: carried_models(carried, out, setting, trained_models) for setting in settings}
     for setting, models in kept.items():
         if models:
@@ -601,8 +595,8 @@ def _run_sitting(
                 TrainingTask(
                     setting=setting,
                     model=model,
-                    data=str(out / "data" / setting.key),
-                    run=str(out / "runs" / setting.key / model),
+                    data=str(Layout(out).data(setting)),
+                    run=str(Layout(out).run(setting, model)),
                     steps=chosen.steps,
                     batch=chosen.batch,
                     seeds=seeds,
@@ -614,11 +608,11 @@ def _run_sitting(
             ]
 
         say(f"preparing {len(settings)} dataset(s) in {out / 'data'}")
-        prepares = [PrepareTask(s, chosen, str(out / "data" / s.key), chosen.batch) for s in settings]
+        prepares = [PrepareTask(s, chosen, str(Layout(out).data(s)), chosen.batch) for s in settings]
         trained = sum(len(trained_models) - len(kept[s]) for s in settings)
         if trained:
             say(f"training and evaluating {trained} model(s) with {workers} worker process(es), each once its dataset is ready")
-        masts = _mast_tasks(chosen, out) if "table3" in names else []
+        masts = _mast_tasks(chosen, out) if any(EXPERIMENTS[name].deploys_mast for name in names) else []
         if masts:
             say(f"deploying the scissor mast: {', '.join(task.label for task in masts)}")
         return _run_tasks(pool, [*prepares, *masts], trainings_of, workers, say, show_bar)
@@ -659,7 +653,6 @@ def rebuild_report(experiments: Sequence[str], preset_name: str, out: str | Path
     is on disk, training nothing: the finished runs' metrics, the sittings so far. Takes no lock, so
     it can show a long reproduction's finished cells while a sitting runs (files are replaced
     atomically; the sitting rewrites them when it ends). Returns the results."""
-    from mdann.report import write_outputs
 
     names = resolve_experiments(experiments)
     chosen = preset(preset_name)
@@ -669,7 +662,7 @@ def rebuild_report(experiments: Sequence[str], preset_name: str, out: str | Path
     state = _read_state(out, chosen, seeds)
     integrators = {}
     for setting in dict.fromkeys(s for name in names for s in EXPERIMENTS[name].settings):
-        record = _io.read_json_or_none(out / "data" / setting.key / INTEGRATOR_FILE)
+        record = _io.read_json_or_none(Layout(out).integrator_record(setting))
         if record is not None:
             integrators[setting.key] = record
     return write_outputs(out, names, _report_context(chosen, seeds, command, state, integrators))
@@ -689,7 +682,6 @@ def reproduce(
 ) -> dict[str, Any]:
     """Run (or complete) the experiments with the budget of ``preset_name`` into ``out``; write the
     report, ``results.json`` and the figures; return the results."""
-    from mdann.report import read_carried, write_outputs
 
     names = resolve_experiments(experiments)
     chosen = preset(preset_name)
@@ -709,7 +701,7 @@ def reproduce(
         show_bar = sys.stderr.isatty()
     settings = list(dict.fromkeys(s for name in names for s in EXPERIMENTS[name].settings))
     started = time.perf_counter()
-    carried = read_carried(out)
+    carried = read_carried(Layout(out))
     with _io.DirectoryLock(out):
         state = _read_state(out, chosen, seeds)
         trained_models = [model for model in MODEL_ORDER if model in models]
@@ -727,4 +719,4 @@ def reproduce(
     return results
 
 
-__all__ = ["EXPERIMENTS", "PRESETS", "Experiment", "Preset", "Setting", "rebuild_report", "reproduce", "resolve_experiments"]
+__all__ = ["EXPERIMENTS", "PRESETS", "AbstractExperiment", "Preset", "Setting", "rebuild_report", "reproduce", "resolve_experiments"]

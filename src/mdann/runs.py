@@ -1,0 +1,333 @@
+"""What a reproduction's directory holds, read back: its layout (every path), the results entry of
+each run and of the exact dynamics, the status of a cell that has no result yet, training times from
+histories, the mast's deployments, and results carried over from elsewhere (``carried.json``).
+
+Nothing here computes a metric or imports JAX: the experiments and the report build on these readings.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+from mdann import _io
+from mdann.errors import MdannError
+
+
+STATE_FILE = "reproduce.json"
+INTEGRATOR_FILE = "training_integrator.json"
+NOTES_FILE = "notes.md"
+
+
+@dataclasses.dataclass(frozen=True)
+class Setting:
+    """One benchmark system with fixed parameters: one dataset, one training per method. Its ``key``
+    names its directories."""
+
+    system: str
+    parameters: tuple[tuple[str, float], ...] = ()
+
+    @property
+    def key(self) -> str:
+        return "-".join([self.system] + [f"{name}={value:g}" for name, value in self.parameters])
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    """Every path of a reproduction directory ``root``::
+
+        root/data/<setting>/              dataset, training_integrator.json, evaluation_floor/
+        root/runs/<setting>/<model>/      checkpoint, history, run.json, metrics, curves
+        root/mast/n=<units>/<control>.json
+        root/figures/, report.md, results.json, reproduce.json, notes.md, carried.json
+    """
+
+    root: Path
+
+    def data(self, setting: Setting) -> Path:
+        return self.root / "data" / setting.key
+
+    def integrator_record(self, setting: Setting) -> Path:
+        return self.data(setting) / INTEGRATOR_FILE
+
+    def floor(self, setting: Setting) -> Path:
+        """The exact dynamics scored like a model on the setting's dataset."""
+        from mdann.metrics import FLOOR_DIRECTORY
+
+        return self.data(setting) / FLOOR_DIRECTORY
+
+    def run(self, setting: Setting, model: str) -> Path:
+        return self.root / "runs" / setting.key / model
+
+    @property
+    def mast_directory(self) -> Path:
+        return self.root / "mast"
+
+    def mast(self, units: int, control: str) -> Path:
+        return self.mast_directory / f"n={units}" / f"{control}.json"
+
+    @property
+    def figures(self) -> Path:
+        return self.root / "figures"
+
+    @property
+    def report(self) -> Path:
+        return self.root / "report.md"
+
+    @property
+    def results(self) -> Path:
+        return self.root / "results.json"
+
+    @property
+    def state(self) -> Path:
+        return self.root / STATE_FILE
+
+    @property
+    def notes(self) -> Path:
+        return self.root / NOTES_FILE
+
+    @property
+    def carried(self) -> Path:
+        return self.root / CARRIED_FILE
+
+
+TABLE_KEYS = ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s", "mse_v", "mse_state", "mse_q_body_summed")
+
+
+SCALAR_KEYS = (
+    "failed_rollouts", "fallback_rollouts", "max_constraint_violation", "relative_error_geomean",
+    "relative_error_geomean_100_steps", "energy_relative_error_geomean", "trained_steps", "n_trajectories",
+)
+
+
+CARRIED_FILE = "carried.json"
+
+
+FLOOR = "exact"  # the exact dynamics' entry among the methods of a figure
+
+
+CARRIED_MARK = " †"
+
+
+def read_carried(layout: Layout) -> dict[str, Any]:
+    """``root/carried.json``: ``{"source": "<where the entries come from>", "cells": {"<setting key>":
+    {"<model>": entry}}}``, the results entries of finished runs whose directories were lost (a
+    machine that went away) kept as their summaries, so that a reproduction neither retrains nor
+    drops them. Empty cells without the file; a file that is not such a record is an error."""
+    path = layout.carried
+    if not path.exists():
+        return {"source": None, "cells": {}}
+    record = _io.read_json_or_none(path)
+    cells = record.get("cells") if isinstance(record, dict) else None
+    valid = isinstance(cells, dict) and all(
+        isinstance(models, dict) and all(isinstance(entry, dict) and isinstance(entry.get("mse_q"), dict) for entry in models.values())
+        for models in cells.values()
+    )
+    if not valid or not isinstance(record.get("source"), str):
+        raise MdannError(
+            f"{path} is not a record of carried results ({{\"source\": \"...\", \"cells\": {{setting: {{model: entry}}}}}}); "
+            "fix or remove it (its cells are then trained again)"
+        )
+    return record
+
+
+def carried_entry(carried: dict[str, Any] | None, setting: Setting, model: str) -> dict[str, Any] | None:
+    """The carried entry of one cell, marked ``"carried": True`` (None when it has none or there is
+    no record)."""
+    entry = None if carried is None else carried["cells"].get(setting.key, {}).get(model)
+    return None if entry is None else {**entry, "carried": True}
+
+
+def carried_mark(entry: dict[str, Any]) -> str:
+    """The mark of a carried entry in a table (empty for any other)."""
+    return CARRIED_MARK if entry.get("carried") else ""
+
+
+def has_metrics(layout: Layout, setting: Setting, model: str) -> bool:
+    """Whether the run of ``model`` on ``setting`` has been evaluated (its ``metrics.json`` is readable)."""
+    return _io.read_json_or_none(layout.run(setting, model) / "metrics.json") is not None
+
+
+def run_entry(layout: Layout, setting: Setting, model: str, carried: dict[str, Any] | None = None) -> dict[str, Any] | None:
+    """The results entry of one run: from its metrics, else carried (None when it has neither)."""
+    run = layout.run(setting, model)
+    metrics = _io.read_json_or_none(run / "metrics.json")
+    if metrics is None:
+        return None if carried is None else carried_entry(carried, setting, model)
+    entry: dict[str, Any] = {key: metrics[key] for key in TABLE_KEYS + SCALAR_KEYS if key in metrics}
+    for key in ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s"):
+        if f"{key}_across_seeds" in metrics:
+            entry[f"{key}_across_seeds"] = metrics[f"{key}_across_seeds"]
+    if "mass_ratios" in metrics:
+        entry["mass_ratios"] = metrics["mass_ratios"]
+    tight = tight_entry(run)
+    if tight:
+        entry["tight"] = tight
+    summary = _io.read_json_or_none(run / "run.json") or {}
+    for key in ("final_loss", "seconds", "seconds_per_step", "integrator", "parameters"):
+        if key in summary:
+            entry[f"train_{key}" if key in ("seconds", "seconds_per_step") else key] = summary[key]
+    wall = training_wall_time(run / "history.jsonl")
+    if wall is not None and summary.get("completed_steps"):
+        entry["train_seconds"], entry["train_sittings"] = wall
+        entry["train_seconds_per_step"] = wall[0] / summary["completed_steps"]
+        entry["train_median_seconds_per_step"] = median_step_seconds(run / "history.jsonl")
+    return entry
+
+
+TIGHT_KEYS = ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s", "fallback_rollouts", "failed_rollouts", "integrator")
+
+
+def tight_entry(directory: Path) -> dict[str, Any] | None:
+    """The main errors of the evaluation with the tight solver, when ``directory`` has one."""
+    from mdann.metrics import TIGHT_METRICS_FILE
+
+    metrics = _io.read_json_or_none(directory / TIGHT_METRICS_FILE)
+    return None if metrics is None else {key: metrics[key] for key in TIGHT_KEYS if key in metrics}
+
+
+def floor_entry(layout: Layout, setting: Setting) -> dict[str, Any] | None:
+    """The results entry of the exact dynamics scored like a model (None before it was computed)."""
+    metrics = _io.read_json_or_none(layout.floor(setting) / "metrics.json")
+    if metrics is None:
+        return None
+    entry = {key: metrics[key] for key in TABLE_KEYS + SCALAR_KEYS if key in metrics}
+    tight = tight_entry(layout.floor(setting))
+    if tight:
+        entry["tight"] = tight
+    return entry
+
+
+def history_records(history: Path) -> list[tuple[int, float, bool]] | None:
+    """``(step, seconds, starts a sitting)`` of each readable record of ``history.jsonl`` (None
+    without a file). A sitting starts at a record marked ``sitting_start`` or, in a history written
+    before records were marked, where ``seconds`` decrease (each sitting counts from its own start)."""
+    try:
+        lines = history.read_text().splitlines()
+    except OSError:
+        return None
+    records: list[tuple[int, float, bool]] = []
+    for line in lines:
+        try:
+            record = json.loads(line)
+            step, seconds = int(record["step"]), float(record["seconds"])
+        except (ValueError, KeyError, TypeError):
+            continue
+        starts = not records or bool(record.get("sitting_start")) or seconds < records[-1][1]
+        records.append((step, seconds, starts))
+    return records
+
+
+def training_wall_time(history: Path) -> tuple[float, int] | None:
+    """Wall seconds of a training over all its sittings, and their number, from ``history.jsonl``
+    (``run.json`` describes only the last sitting). None when there is no readable history."""
+    records = history_records(history)
+    if not records:
+        return None
+    total, sittings = 0.0, 0
+    for index, (_, seconds, starts) in enumerate(records):
+        if starts:
+            sittings += 1
+        if index + 1 == len(records) or records[index + 1][2]:
+            total += seconds  # the last record of a sitting
+    return total, sittings
+
+
+def median_step_seconds(history: Path) -> float | None:
+    """Median wall seconds per step over the logged intervals of ``history.jsonl`` (consecutive
+    records of one sitting): unlike the mean it ignores compilation at each sitting's start and the
+    time a paused or crowded run stood still. None with fewer than two records in a sitting."""
+    records = history_records(history) or []
+    rates = [
+        (seconds - previous_seconds) / (step - previous_step)
+        for (previous_step, previous_seconds, _), (step, seconds, starts) in zip(records, records[1:])
+        if not starts and step > previous_step
+    ]
+    if not rates:
+        return None
+    import numpy as np
+
+    return float(np.median(rates))
+
+
+def failure_status(label: str, failures: list[str]) -> str | None:
+    """The message of ``label``'s failure among a sitting's ``failures`` ("<label>: <message>")."""
+    for failure in failures:
+        if failure.startswith(label + ": "):
+            return "failed in the last sitting: " + failure[len(label) + 2:][:120]
+    return None
+
+
+def run_status(layout: Layout, setting: Setting, model: str, steps: int, failures: list[str]) -> str:
+    """What a cell without metrics is waiting for, read from its run directory: failed in the last
+    recorded sitting, unfinished (at its last logged step), trained but not yet evaluated, or not started."""
+    failed = failure_status(f"{setting.key} · {model}", failures)
+    if failed:
+        return failed
+    records = history_records(layout.run(setting, model) / "history.jsonl")
+    if not records:
+        return "not started"
+    step = records[-1][0]
+    return "trained, not yet evaluated" if step >= steps else f"unfinished: step {step} of {steps}"
+
+
+def pending_summary(statuses: dict[str, str]) -> str:
+    """``{"100": "not started", "200": "not started", "300": "training: …"}`` as
+    ``"100, 200: not started; 300: training: …"`` (the keys of one status together)."""
+    grouped: dict[str, list[str]] = {}
+    for key, status in statuses.items():
+        grouped.setdefault(status, []).append(key)
+    return "; ".join(f"{', '.join(keys)}: {status}" for status, keys in grouped.items())
+
+
+def paper_entry(reported: dict[str, Any] | None, model: str) -> dict[str, Any] | None:
+    """A method's reported ``(mean, std)`` pairs (from :mod:`mdann.paper`) as results entries."""
+    reported = (reported or {}).get(model)
+    if reported is None:
+        return None
+    return {key: {"mean": mean, "std": std} for key, (mean, std) in reported.items()}
+
+
+MAST_KEYS = (
+    "max_height", "extended_height_analytic", "deployment_time", "deployment_time_analytic", "max_speed_error",
+    "max_constraint_error", "max_velocity_constraint_error", "max_acceleration_constraint_error", "wall_seconds",
+    "max_abs_u_error_closed_form", "max_abs_u_difference_to_exact", "training_seconds", "final_loss", "solver",
+)
+
+
+def mast_results(layout: Layout, reported: dict[int, dict[str, float]]) -> dict[str, Any]:
+    """``{"<n>": {"exact": {...}, "learned": {...}, "paper": {...}}}`` from ``root/mast/n=<n>/*.json``,
+    with ``reported[n]`` as the paper's entry."""
+    table: dict[str, Any] = {}
+    for path in sorted(layout.mast_directory.glob("n=*/*.json")):
+        summary = _io.read_json_or_none(path)
+        if summary is None:
+            continue
+        units = str(summary["units"])
+        table.setdefault(units, {})[summary["control"]] = {key: summary[key] for key in MAST_KEYS if key in summary}
+    for units, entry in table.items():
+        if int(units) in reported:
+            entry["paper"] = reported[int(units)]
+    return dict(sorted(table.items(), key=lambda item: int(item[0])))
+
+
+def box_values(directory: Path) -> dict[str, list[float]]:
+    """Per-trajectory ``mse_e`` and ``mse_q`` of an evaluation directory, and ``mse_e_tight`` when it
+    was also evaluated with the tight solver (Figure 7's panels)."""
+    from mdann.metrics import METRICS_FILE, TIGHT_METRICS_FILE
+
+    values = dict((_io.read_json_or_none(directory / METRICS_FILE) or {}).get("per_trajectory", {}))
+    tight = (_io.read_json_or_none(directory / TIGHT_METRICS_FILE) or {}).get("per_trajectory", {})
+    if "mse_e" in tight:
+        values["mse_e_tight"] = tight["mse_e"]
+    return values
+
+
+def carried_means(entry: dict[str, Any]) -> dict[str, dict[str, float]]:
+    """The box-plot data of a carried cell: its means only (its per-trajectory values were not kept)."""
+    means = {key: entry[key]["mean"] for key in ("mse_e", "mse_q") if key in entry}
+    if "mse_e" in entry.get("tight", {}):
+        means["mse_e_tight"] = entry["tight"]["mse_e"]["mean"]
+    return {"means": means}
