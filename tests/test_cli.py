@@ -168,3 +168,17 @@ def test_solver_giving_up_names_the_dataset_trajectory(tmp_path, capsys):
     assert code == 2 and stderr.count("\n") == 1
     assert "ground truth failed for trajectory 0 of the split with seed 0 after t = " in stderr and "--max-steps (now 5)" in stderr
     assert not (tmp_path / "x" / "dataset.json").exists()
+
+
+def test_train_options_default_to_the_training_configuration():
+    """`mdann train`'s defaults are TrainConfig's (defined once in mdann.config), so the command line,
+    the trainings of `mdann reproduce` and the report's protocol cannot drift apart."""
+    from mdann.cli import build_parser
+    from mdann.config import TrainConfig, training_defaults
+
+    args = vars(build_parser().parse_args(["train", "clnn", "--data", "D", "--out", "R"]))
+    defaults = training_defaults()
+    shared = [name for name in defaults if name in args and name != "schedule"]  # --schedule is text, parsed later
+    assert len(shared) >= 15
+    assert {name: args[name] for name in shared} == {name: defaults[name] for name in shared}
+    assert TrainConfig(model="clnn") == TrainConfig(**{"model": "clnn", **{name: args[name] for name in shared}})

@@ -56,6 +56,13 @@ def test_smoke_writes_report_results_and_figures(smoke_table2, capsys):
     assert floor["n_trajectories"] == preset("smoke").n_test
     assert floor["mse_q"]["mean"] < min(entry["mse_q"]["mean"] for entry in results["table2"].values())
     assert "| exact dynamics, same solver |" in report
+    # the training integrator was chosen once, with the dataset, and each training took it as it was
+    record = json.loads((out / "data" / EXPERIMENTS["table2"].settings[0].key / "training_integrator.json").read_text())
+    for model in MODEL_ORDER:
+        run = out / "runs" / EXPERIMENTS["table2"].settings[0].key / model
+        assert "(measured when the data was prepared)" in (run / "train.log").read_text()
+        header = read_checkpoint_header(run / CHECKPOINT)
+        assert header["integrator"] == record["integrator"] and header["integrator_floor"] == record["floor"]
 
 
 def test_smoke_second_run_skips_finished_work(smoke_table2):

@@ -223,6 +223,26 @@ def test_resume_is_bit_identical_to_an_uninterrupted_run(tiny_datasets, tmp_path
     np.testing.assert_array_equal(np.asarray(loaded.mass()), np.asarray(resumed.model.mass()))
 
 
+def test_an_integrator_chosen_beforehand_trains_bit_identically_without_measuring_its_floor_again(tiny_datasets, tmp_path, monkeypatch):
+    """`mdann reproduce` chooses the training integrator once per dataset and hands it, with its floor,
+    to every training: the run must be the one that choosing it again would give."""
+    from mdann import train as train_module
+
+    _, dataset = tiny_datasets["double"]
+    config = TrainConfig(model="clnn", options={"width": 8}, steps=6, batch=8, log_every=2, integrator="dopri5", rtol=1e-4, atol=1e-6)
+    itself = train(dataset, config, tmp_path / "itself", report=lambda _: None, progress=False)
+    windows = make_windows(dataset.train.q, dataset.train.v, dataset.train.t, config.window)
+    chosen = choose_integrator(config, dataset, windows, loss_scales(dataset.train.q, dataset.train.v, config.loss_scale), lambda _: None)
+    assert chosen[0].groups == train_module.DIFFICULTY_GROUPS
+    measured = []
+    monkeypatch.setattr(train_module, "integrator_floor", lambda *arguments, **options: measured.append(1))
+    handed = train(dataset, config, tmp_path / "handed", report=lambda _: None, progress=False, integrator=chosen)
+    assert measured == []
+    for a, b in zip(_arrays(itself.model), _arrays(handed.model), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert (tmp_path / "itself" / "checkpoint.eqx").read_bytes() == (tmp_path / "handed" / "checkpoint.eqx").read_bytes()
+
+
 def _arrays(model) -> list[np.ndarray]:
     return [np.asarray(leaf) for leaf in jax.tree_util.tree_leaves(eqx.filter(model, eqx.is_array))]
 

@@ -92,45 +92,47 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
     from mdann.catalog import MODEL_NAMES
+    from mdann.config import DTYPE_NAMES, short_number, training_defaults
 
     train = commands.add_parser(
         "train",
         help="train a model on a dataset's training split",
         description="Train MODEL on the windows of DIR's training trajectories; checkpoints and history go to RUN.",
     )
+    D = training_defaults()  # TrainConfig's, defined once
     train.add_argument("model", metavar="MODEL", help=f"one of: {', '.join(MODEL_NAMES)}")
     train.add_argument("--data", required=True, type=Path, metavar="DIR", help="dataset directory (from `mdann simulate`)")
     train.add_argument("--out", required=True, type=Path, metavar="RUN", help="run directory")
-    train.add_argument("--steps", type=_positive_int, default=8000, help="optimizer steps (default 8000)")
-    train.add_argument("--batch", type=_positive_int, default=200, help="windows per step (default 200)")
-    train.add_argument("--seed", type=_non_negative_int, default=0, help="model seed (default 0)")
-    train.add_argument("--seeds", type=_positive_int, default=1, help="train seeds SEED..SEED+K-1 at once with jax.vmap (default 1)")
-    train.add_argument("--lr", type=_positive_float, default=3e-3, help="peak learning rate (default 3e-3)")
-    train.add_argument("--weight-decay", type=float, default=1e-4, help="AdamW weight decay (default 1e-4)")
-    train.add_argument("--optimizer", choices=["adamw", "adam"], default="adamw")
-    train.add_argument("--clip", type=float, default=1.0, help="gradient global-norm clip, 0 for none (default 1)")
-    train.add_argument("--window", type=_positive_int, default=5, help="samples per training window (default 5)")
+    train.add_argument("--steps", type=_positive_int, default=D["steps"], help=f"optimizer steps (default {D['steps']})")
+    train.add_argument("--batch", type=_positive_int, default=D["batch"], help=f"windows per step (default {D['batch']})")
+    train.add_argument("--seed", type=_non_negative_int, default=D["seed"], help=f"model seed (default {D['seed']})")
+    train.add_argument("--seeds", type=_positive_int, default=D["seeds"], help=f"train seeds SEED..SEED+K-1 at once with jax.vmap (default {D['seeds']})")
+    train.add_argument("--lr", type=_positive_float, default=D["lr"], help=f"peak learning rate (default {short_number(D['lr'])})")
+    train.add_argument("--weight-decay", type=float, default=D["weight_decay"], help=f"AdamW weight decay (default {short_number(D['weight_decay'])})")
+    train.add_argument("--optimizer", choices=["adamw", "adam"], default=D["optimizer"])
+    train.add_argument("--clip", type=float, default=D["clip"], help=f"gradient global-norm clip, 0 for none (default {D['clip']:g})")
+    train.add_argument("--window", type=_positive_int, default=D["window"], help=f"samples per training window (default {D['window']})")
     train.add_argument(
         "--schedule", metavar="STAGES",
         help="a curriculum over window lengths in one training, WINDOWxBATCH:STEPS stages, e.g. 5x200:2000,50x20:3000 "
         "(one optimizer and learning-rate schedule across the stages; --steps becomes their sum)",
     )
-    train.add_argument("--mass-lr-factor", type=_positive_float, default=1.0,
-                       help="learning rate of CLNN's and MDANN's masses as a multiple of --lr (default 1)")
+    train.add_argument("--mass-lr-factor", type=_positive_float, default=D["mass_lr_factor"],
+                       help=f"learning rate of CLNN's and MDANN's masses as a multiple of --lr (default {D['mass_lr_factor']:g})")
     train.add_argument("--init", metavar="RUN", help="start from RUN's trained model (same method and options), with a fresh optimizer")
-    train.add_argument("--loss-scale", choices=["std", "none"], default="std", help="divide q and v by their std (default) or not")
-    train.add_argument("--dtype", choices=["float32", "float64"], default="float32")
-    train.add_argument("--integrator", choices=["auto", "rk4", "rk4-per-window", "dopri5"], default="auto",
+    train.add_argument("--loss-scale", choices=["std", "none"], default=D["loss_scale"], help="divide q and v by their std (default) or not")
+    train.add_argument("--dtype", choices=list(DTYPE_NAMES), default=D["dtype"])
+    train.add_argument("--integrator", choices=["auto", "rk4", "rk4-per-window", "dopri5"], default=D["integrator"],
                        help="training integrator (default: by floor); rk4-per-window gives each window the fewest of 1, 2, 4, ... "
                             "RK4 substeps its true dynamics need")
-    train.add_argument("--substeps", type=_positive_int, default=1,
+    train.add_argument("--substeps", type=_positive_int, default=D["substeps"],
                        help="RK4 substeps per sample interval with --integrator rk4; the largest (a power of two, default 32) "
                             "with rk4-per-window")
     train.add_argument("--rtol", type=_positive_float, default=None, help="relative tolerance with --integrator dopri5 (default 1e-6)")
     train.add_argument("--atol", type=_positive_float, default=None, help="absolute tolerance with --integrator dopri5 (default 1e-8)")
     train.add_argument("--option", action="append", metavar="NAME=VALUE", help="model option, e.g. width=128 (repeatable)")
-    train.add_argument("--checkpoint-every", type=_positive_int, default=500)
-    train.add_argument("--log-every", type=_positive_int, default=10)
+    train.add_argument("--checkpoint-every", type=_positive_int, default=D["checkpoint_every"])
+    train.add_argument("--log-every", type=_positive_int, default=D["log_every"])
     train.add_argument("--max-memory", metavar="SIZE", help="memory limit of the model and optimizer state (8G, off; default: half the memory available)")
     train.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
 
@@ -291,7 +293,8 @@ def command_train(args: argparse.Namespace) -> int:
     from mdann import _params
     from mdann.data import load_dataset
     from mdann.models import model_options
-    from mdann.train import TrainConfig, parse_schedule, train
+    from mdann.config import TrainConfig, parse_schedule
+    from mdann.train import train
 
     model_options(args.model)  # unknown model names fail before the dataset is read
     dataset = load_dataset(args.data)

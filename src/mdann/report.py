@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from mdann import _io
+from mdann.config import short_number, training_defaults
 from mdann.experiments import EXPERIMENTS
 from mdann.runs import Layout, read_carried
 
@@ -67,6 +68,9 @@ def _code_revisions(sittings: list[dict[str, Any]]) -> str:
 
 
 def markdown(results: dict[str, Any], names: list[str], context: dict[str, Any], written: dict[str, list[str]], notes: str | None) -> str:
+    from mdann.metrics import EVALUATION_INTEGRATOR as E
+
+    D = training_defaults()  # what reproduce's trainings use beside the preset's budget
     preset = context["preset"]
     sittings = context["sittings"]
     lines = [
@@ -84,8 +88,9 @@ def markdown(results: dict[str, Any], names: list[str], context: dict[str, Any],
         "",
         f"- Data: {preset['n_train']} training trajectories of 5 s and {preset['n_test']} test trajectories of "
         f"{preset['t_test']:g} s, Δt = 0.01 s; ground truth Dopri8 at rtol 1e-10 / atol 1e-12 (float64); seeds train 0, test 2.",
-        f"- Training: {preset['steps']} AdamW steps (lr 3e-3, cosine to 0, weight decay 1e-4, clip 1) of "
-        f"{preset['batch']} windows of 5 samples; MSE on (q, v) scaled by their training std; float32; "
+        f"- Training: {preset['steps']} AdamW steps (lr {short_number(D['lr'])}, cosine to 0, weight decay "
+        f"{short_number(D['weight_decay'])}, clip {D['clip']:g}) of {preset['batch']} windows of {D['window']} samples; MSE on "
+        f"(q, v) scaled by their training std; {D['dtype']}; "
         f"{context['seeds']} model seed(s).",
         "- Training integrator per setting, chosen by the integrator floor (true dynamics through it, scaled MSE per window):",
     ]
@@ -93,7 +98,8 @@ def markdown(results: dict[str, Any], names: list[str], context: dict[str, Any],
         floor = record["floor"]
         lines.append(f"  - {key}: {floor['integrator']} (floor mean {floor['mean']:.1e}, worst window {floor['max']:.1e})")
     lines += [
-        "- Evaluation: every test trajectory rolled out from its true initial state with dopri5 (rtol 1e-6, atol 1e-9) "
+        f"- Evaluation: every test trajectory rolled out from its true initial state with {E.method} (rtol {short_number(E.rtol)}, "
+        f"atol {short_number(E.atol)}) "
         "in float64; MSE_q = mean over time (t > 0), bodies and axes of the squared position error; MSE_E = mean over time "
         "of the squared error of the *true* energy; ± is the std over test trajectories (SPEC A18).",
         "- Training s/step: the median over its logged 10-step intervals, and the mean (its wall time over all sittings, "

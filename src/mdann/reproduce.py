@@ -83,6 +83,7 @@ class TrainingTask:
     seeds: int
     integrator: Integrator
     tight_evaluation: bool = False
+    floor: tuple[tuple[str, Any], ...] = ()  # the integrator's floor (its items), measured when the dataset was prepared
 
     @property
     def label(self) -> str:
@@ -326,7 +327,8 @@ def train_and_evaluate(task: TrainingTask) -> dict[str, Any]:
     trained = False
     try:
         if step is None or step < task.steps:
-            train(dataset, training_config(task), run, resume=step is not None, report=lambda line: print(line, file=log, flush=True), progress=False)
+            train(dataset, training_config(task), run, resume=step is not None, report=lambda line: print(line, file=log, flush=True),
+                  progress=False, integrator=(task.integrator, dict(task.floor)) if task.floor else None)
             trained = True
     finally:
         log.close()
@@ -602,6 +604,7 @@ def _run_sitting(
                     seeds=seeds,
                     integrator=Integrator(**record["integrator"]),
                     tight_evaluation=chosen.tight_evaluation,
+                    floor=tuple(record["floor"].items()),
                 )
                 for model in trained_models
                 if model not in kept[setting]

@@ -15,6 +15,7 @@ import json
 import math
 import os
 import time
+import typing
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -42,6 +43,7 @@ from mdann.checkpoint import (
     save_checkpoint,
     unstack_models,
 )
+from mdann.config import Stage, TrainConfig, parse_schedule
 from mdann.data import Dataset
 from mdann.errors import ConfigurationError, MdannError
 from mdann.models import (
@@ -71,145 +73,6 @@ AUTO_CANDIDATES = (  # the per-window RK4 schedule is not among them: 2.5x slowe
     Integrator("dopri5", rtol=1e-5, atol=1e-7, groups=DIFFICULTY_GROUPS),
     DOPRI5_DEFAULT,
 )
-
-
-@dataclasses.dataclass(frozen=True)
-class TrainConfig:
-    """Everything that determines a training run; recorded in every checkpoint.
-
-    ``seeds > 1`` trains the models of seeds ``seed, seed + 1, ...`` at once, vectorized with
-    ``jax.vmap`` (each with its own initialization and batch order, as if trained separately); their
-    parameters are stacked along a leading axis.
-
-    ``integrator="auto"`` measures the integrator floor of each candidate (RK4 with 1, 2, 4, 8
-    substeps, then dopri5 at rtol 1e-4, 1e-5, 1e-6, cheapest first) and takes the first whose mean
-    floor is at most ``floor_target`` and whose worst window is at most ``1000 × floor_target``.
-    ``rtol``/``atol`` set the tolerances of ``integrator="dopri5"`` (default 1e-6 / 1e-8).
-
-    ``init`` names a run directory whose trained model (the same method, options and seeds) starts
-    this training instead of a fresh initialization, with a fresh optimizer and schedule: a warm
-    start, e.g. to continue a model with longer windows or another learning rate.
-
-    ``schedule`` is a curriculum over window lengths in one training, ``((window, batch, steps),
-    ...)``: the stages run one after the other with one optimizer state and one learning-rate
-    schedule over all ``steps`` (their sum), so a stage of longer windows continues the training,
-    not a warm restart. Empty: one stage of ``window`` and ``batch``. The training integrator is
-    chosen (its floor measured) on the longest windows.
-
-    ``mass_lr_factor`` gives a constrained model's mass parameters their own learning rate,
-    ``mass_lr_factor × lr`` (1: the same as every other parameter, as in SPEC).
-    """
-
-    model: str
-    options: dict[str, Any] = dataclasses.field(default_factory=dict)
-    steps: int = 8000
-    batch: int = 200
-    lr: float = 3e-3
-    weight_decay: float = 1e-4
-    optimizer: str = "adamw"
-    clip: float = 1.0
-    window: int = 5
-    loss_scale: str = "std"
-    dtype: str = "float32"
-    integrator: str = "auto"
-    substeps: int = 1
-    rtol: float | None = None
-    atol: float | None = None
-    floor_target: float = 1e-7
-    seed: int = 0
-    seeds: int = 1
-    checkpoint_every: int = 500
-    log_every: int = 10
-    init: str | None = None
-    schedule: tuple[tuple[int, int, int], ...] = ()
-    mass_lr_factor: float = 1.0
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "schedule", _stages_from(self.schedule))
-        if self.schedule and sum(steps for _, _, steps in self.schedule) != self.steps:
-            raise ConfigurationError(
-                f"the schedule's stages add up to {sum(s for _, _, s in self.schedule)} steps, not the {self.steps} of --steps"
-            )
-        fields = {field.name: field.default for field in dataclasses.fields(self)}
-        if self.schedule and (self.window, self.batch) != (fields["window"], fields["batch"]):
-            raise ConfigurationError("--schedule sets each stage's window and batch; leave --window and --batch at their defaults")
-        for name in ("steps", "batch", "window", "substeps", "seeds", "checkpoint_every", "log_every"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-                raise ConfigurationError(f"{name.replace('_', '-')} must be a positive integer, got {value!r}")
-        if self.window < 2:
-            raise ConfigurationError(f"window must hold at least 2 samples, got {self.window}")
-        for name in ("rtol", "atol"):
-            if getattr(self, name) is not None and self.integrator != "dopri5":
-                raise ConfigurationError(f"--{name} sets the tolerance of --integrator dopri5, not of {self.integrator!r}")
-        for name in ("lr", "floor_target", "rtol", "atol", "mass_lr_factor"):
-            value = getattr(self, name)
-            if value is None and name in ("rtol", "atol"):
-                continue
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ConfigurationError(f"{name.replace('_', '-')} must be positive and finite, got {value!r}")
-        for name in ("weight_decay", "clip"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ConfigurationError(f"{name.replace('_', '-')} must be non-negative and finite, got {value!r}")
-        choices = {"optimizer": ("adamw", "adam"), "loss_scale": ("std", "none"), "dtype": tuple(DTYPES), "integrator": ("auto", "rk4", "rk4-per-window", "dopri5")}
-        for name, allowed in choices.items():
-            if getattr(self, name) not in allowed:
-                raise ConfigurationError(f"{name.replace('_', '-')} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ConfigurationError(f"seed must be a non-negative integer, got {self.seed!r}")
-        if self.init is not None and not isinstance(self.init, str):
-            raise ConfigurationError(f"init must name a run directory, got {self.init!r}")
-
-    def to_json(self) -> dict[str, Any]:
-        record = dataclasses.asdict(self)
-        record["schedule"] = [list(stage) for stage in self.schedule]
-        return record
-
-    def stages(self) -> tuple[Stage, ...]:
-        """The training's stages in order (one when there is no schedule)."""
-        plan = self.schedule or ((self.window, self.batch, self.steps),)
-        stages, first = [], 0
-        for window, batch, steps in plan:
-            stages.append(Stage(window, batch, first, first + steps))
-            first += steps
-        return tuple(stages)
-
-
-@dataclasses.dataclass(frozen=True)
-class Stage:
-    """Steps ``first <= step < stop`` of a training, on windows of ``window`` samples, ``batch`` a step."""
-
-    window: int
-    batch: int
-    first: int
-    stop: int
-
-
-def _stages_from(schedule: Any) -> tuple[tuple[int, int, int], ...]:
-    """``schedule`` (tuples or JSON lists of ``(window, batch, steps)``) as a tuple of int triples."""
-    stages = []
-    for stage in schedule or ():
-        if (not isinstance(stage, (tuple, list)) or len(stage) != 3
-                or any(isinstance(x, bool) or not isinstance(x, int) or x <= 0 for x in stage)):
-            raise ConfigurationError(f"a schedule stage is (window, batch, steps), three positive integers; got {stage!r}")
-        if stage[0] < 2:
-            raise ConfigurationError(f"a schedule stage's window must hold at least 2 samples, got {stage[0]}")
-        stages.append(tuple(stage))
-    return tuple(stages)
-
-
-def parse_schedule(text: str) -> tuple[tuple[int, int, int], ...]:
-    """``"5x200:2000,50x20:3000"`` -> ``((5, 200, 2000), (50, 20, 3000))``: WINDOWxBATCH:STEPS stages."""
-    stages = []
-    for item in text.split(","):
-        shape, _, steps = item.strip().partition(":")
-        window, _, batch = shape.partition("x")
-        try:
-            stages.append((int(window), int(batch), int(steps)))
-        except ValueError:
-            raise ConfigurationError(f"malformed schedule stage {item.strip()!r}; write WINDOWxBATCH:STEPS, e.g. 5x200:2000") from None
-    return _stages_from(stages)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -739,12 +602,16 @@ def train(
     report: Callable[[str], None] = print,
     progress: bool = True,
     max_memory: str | None = None,
+    integrator: tuple[Integrator, dict[str, float]] | None = None,
 ) -> TrainResult:
     """Train ``config.model`` on ``dataset`` into the run directory ``out`` (see module docstring).
 
     ``until`` stops after that many steps with a checkpoint, to be continued with ``resume=True``
     (a long run done in sittings); the result equals an uninterrupted run bit for bit. A
     configuration :func:`check_training` refuses (``max_memory`` its memory limit) writes nothing.
+    ``integrator`` is the training integrator with its floor, when the caller has already chosen
+    it by :func:`choose_integrator` for this ``config`` on ``dataset`` (``mdann reproduce`` does so
+    once per dataset): it is used as it is, and its floor is not measured again.
     """
     out = Path(out)
     checkpoint_path = out / CHECKPOINT
@@ -760,7 +627,7 @@ def train(
     with _io.DirectoryLock(out):
         if not resume and checkpoint_path.exists():
             raise MdannError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
-        return _train_locked(dataset, config, out, resume=resume, until=until, report=report, progress=progress)
+        return _train_locked(dataset, config, out, resume=resume, until=until, report=report, progress=progress, integrator=integrator)
 
 
 OPTIMIZER_COPIES = 5  # parameters, gradients, two AdamW moments, the update: floats held per parameter
@@ -785,8 +652,18 @@ def check_training(config: TrainConfig, dataset: Dataset, *, max_memory: str | N
                                      f"in the training data; choose a batch of at most {count}")
 
 
+class TrainState(typing.NamedTuple):
+    """What a training step replaces: the steps done, the trainable parameters, the optimizer state
+    and the numerical-fault guard (the order of :func:`_train_locked`'s ``checkpoint``)."""
+
+    steps_done: int
+    params: Any
+    opt_state: Any
+    guard: Guard
+
+
 def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: bool, until: int | None,
-                  report: Callable[[str], None], progress: bool) -> TrainResult:
+                  report: Callable[[str], None], progress: bool, integrator: tuple[Integrator, dict[str, float]] | None) -> TrainResult:
     """:func:`train` once the run directory exists and is locked."""
     checkpoint_path = out / CHECKPOINT
     dtype = DTYPES[config.dtype]
@@ -806,6 +683,10 @@ def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: b
         model, opt_state, guard, integrator, floor, start = _resume_state(config, dataset, checkpoint_path, model, opt_state)
         params, static = eqx.partition(model, trainable_mask(model))
         report(f"resuming {config.model} from step {start} of {config.steps}")
+    elif integrator is not None:
+        integrator, floor = integrator
+        report(f"integrator floor, {floor['integrator']}: mean {floor['mean']:.2e}, max {floor['max']:.2e} (measured when the data was prepared)")
+        start = 0
     else:
         integrator, floor = choose_integrator(config, dataset, windows, scales, report, batch=longest.batch)
         start = 0
@@ -837,8 +718,10 @@ def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: b
         header = _header(config, dataset, step, integrator, floor, {"guard": guard.to_json()})
         save_checkpoint(checkpoint_path, header, eqx.combine(params, static), opt_state)
 
-    def fault_check(done: int, guard: Guard, reported: int) -> int:
-        """Log new numerical faults; stop the run (last good state checkpointed) after too many."""
+    def fault_check(done: int, state: TrainState, reported: int, history) -> int:
+        """Log new numerical faults into ``history``; stop the run (``state``, the last good one,
+        checkpointed) after too many."""
+        guard = state.guard
         faults = int(np.max(np.asarray(guard.faults)))
         last, scale = int(np.max(np.asarray(guard.last_fault))) + 1, float(np.min(np.asarray(guard.lr_scale)))
         if faults > reported:
@@ -863,7 +746,7 @@ def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: b
         total=config.steps, initial=start, desc=f"training {config.model}", unit="step", disable=None if progress else True
     ) as bar:
         stop = config.steps if until is None else min(until, config.steps)
-        state = (start, params, opt_state, guard)  # (steps done, parameters, optimizer state, guard), replaced as one object
+        state = TrainState(start, params, opt_state, guard)  # replaced as one object
         reported_faults = int(np.max(np.asarray(guard.faults)))
         try:
             for step in range(start, stop):
@@ -873,17 +756,17 @@ def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: b
                 levels = group_levels(ordered, difficulty, integrator)
                 index = ordered[0] if config.seeds == 1 else ordered
                 new_params, new_opt_state, new_guard, loss, grad_norm = step_fn(
-                    state[1], static, state[2], state[3], jnp.asarray(step, jnp.int32), jnp.asarray(window_q[index]), jnp.asarray(window_v[index]),
+                    state.params, static, state.opt_state, state.guard, jnp.asarray(step, jnp.int32), jnp.asarray(window_q[index]), jnp.asarray(window_v[index]),
                     times, scale_q, scale_v,
                     None if levels is None else jnp.asarray(levels),
                 )
-                state = (step + 1, new_params, new_opt_state, new_guard)  # an interrupt sees the old or the new state, never a mix
+                state = TrainState(step + 1, new_params, new_opt_state, new_guard)  # an interrupt sees the old or the new state, never a mix
                 done = step + 1
                 if step == start:
                     jax.block_until_ready(loss)
                     first_step = time.perf_counter()  # the first step includes compilation
                 if done % config.log_every == 0 or done == config.steps:
-                    reported_faults = fault_check(done, new_guard, reported_faults)
+                    reported_faults = fault_check(done, state, reported_faults, history)
                     seed_losses = np.atleast_1d(np.asarray(loss, dtype=np.float64))
                     value = float(seed_losses.mean())
                     lr = float(build_schedule(config)(step)) * float(np.mean(np.asarray(new_guard.lr_scale)))
@@ -904,11 +787,11 @@ def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: b
                 bar.update(1)
                 if done % config.checkpoint_every == 0 or done in (config.steps, stop):
                     checkpoint(*state)
-            fault_check(stop, state[3], reported_faults)
+            fault_check(stop, state, reported_faults, history)
         except KeyboardInterrupt:
-            if state[0] > start:
+            if state.steps_done > start:
                 checkpoint(*state)
-                report(f"interrupted: step {state[0]} checkpointed in {checkpoint_path}; continue with --resume")
+                report(f"interrupted: step {state.steps_done} checkpointed in {checkpoint_path}; continue with --resume")
             raise
     wall = time.perf_counter() - started
     _, params, opt_state, guard = state
