@@ -165,3 +165,29 @@ def test_non_finite_values_and_sidecar_disagreement_are_refused(saved, tmp_path)
 def test_protocol_validation(change, message):
     with pytest.raises(mdann.ConfigurationError, match=message):
         dataclasses.replace(DatasetConfig(), **change)
+
+
+def test_a_sidecar_without_its_arrays_is_generated_again_bit_for_bit(tmp_path):
+    """A reproduction under git keeps dataset.json, not train.npz/test.npz: ensure_dataset generates
+    the arrays again, checks them against the recorded SHA-256 and leaves the sidecar as it was."""
+    from mdann.data import ensure_dataset
+
+    system, config = DoublePendulum(m1=1.0, m2=100.0), DatasetConfig(n_train=2, n_test=1, t_train=0.1, t_test=0.2, dt=0.01)
+    _, reused = ensure_dataset(system, config, tmp_path / "d")
+    assert not reused
+    arrays = {name: (tmp_path / "d" / name).read_bytes() for name in ("train.npz", "test.npz")}
+    sidecar = (tmp_path / "d" / "dataset.json").read_bytes()
+    for name in arrays:
+        (tmp_path / "d" / name).unlink()
+    dataset, reused = ensure_dataset(system, config, tmp_path / "d")
+    assert not reused and dataset.train.q.shape[0] == 2
+    assert {name: (tmp_path / "d" / name).read_bytes() for name in arrays} == arrays
+    assert (tmp_path / "d" / "dataset.json").read_bytes() == sidecar
+
+    record = json.loads(sidecar)  # a sidecar recorded on a machine whose ground truth differs in the last bit
+    record["splits"]["test"]["sha256"] = "0" * 64
+    (tmp_path / "d" / "dataset.json").write_text(json.dumps(record))
+    for name in arrays:
+        (tmp_path / "d" / name).unlink()
+    with pytest.raises(mdann.DatasetError, match="test arrays generated again in .* differ from the SHA-256"):
+        ensure_dataset(system, config, tmp_path / "d")

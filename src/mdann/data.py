@@ -460,12 +460,17 @@ def ensure_dataset(
 ) -> tuple[Dataset, bool]:
     """The dataset of ``system`` and ``config`` in ``directory``: reused (validated) when the sidecar
     matches, else generated and saved. Returns ``(dataset, reused)``. A directory that holds a
-    different dataset is replaced only with ``overwrite``."""
+    different dataset is replaced only with ``overwrite``. A matching sidecar whose array files are
+    all absent (a reproduction under git keeps the sidecar, not the arrays) is generated again, and
+    the new arrays must have the sidecar's SHA-256 hashes: the same data, bit for bit."""
     root = Path(directory)
     if root.exists() and not root.is_dir():
         raise ConfigurationError(f"{root} exists and is not a directory")
     if holds_dataset(root, system, config):
-        return load_dataset(root), True
+        recorded = read_sidecar(root)["splits"]
+        if any((root / recorded[split]["file"]).exists() for split in SPLITS):
+            return load_dataset(root), True
+        return _regenerate(system, config, root, recorded, progress=progress, max_memory=max_memory), False
     if (root / "dataset.json").exists() and not overwrite:
         raise DatasetError(f"{root} already holds a different dataset; choose another --out or pass --overwrite")
     require_memory(f"the dataset ({_sample_count(config):,} samples)", dataset_bytes(system, config), max_memory)  # before any file
@@ -473,6 +478,25 @@ def ensure_dataset(
     with _io.DirectoryLock(root):  # two generations into one directory: the second one is refused
         save_dataset(generate_dataset(system, config, progress=progress, max_memory=max_memory), root)
     return load_dataset(root), False  # as a later reader will see it (sidecar with file hashes)
+
+
+def _regenerate(system: AbstractBenchmarkSystem, config: DatasetConfig, root: Path, recorded: dict[str, Any], *,
+                progress: Callable[[int], None] | None, max_memory: str | None) -> Dataset:
+    """Generate the arrays of the dataset whose sidecar ``root`` keeps, and check them against it."""
+    require_memory(f"the dataset ({_sample_count(config):,} samples)", dataset_bytes(system, config), max_memory)
+    sidecar = (root / "dataset.json").read_bytes()
+    with _io.DirectoryLock(root):
+        save_dataset(generate_dataset(system, config, progress=progress, max_memory=max_memory), root)
+    produced = read_sidecar(root)["splits"]
+    differing = [split for split in SPLITS if produced[split]["sha256"] != recorded[split]["sha256"]]
+    if differing:
+        raise DatasetError(
+            f"the {', '.join(differing)} arrays generated again in {root} differ from the SHA-256 its sidecar recorded: this "
+            "machine's ground truth is not bit-identical to the recording machine's, so the runs scored on the recorded data "
+            "do not match these; the new arrays and sidecar are kept"
+        )
+    _io.atomic_write_bytes(root / "dataset.json", sidecar)  # the same data: the recorded sidecar stays as it was
+    return load_dataset(root)
 
 
 def load_dataset(directory: str | Path) -> Dataset:

@@ -36,6 +36,7 @@ from mdann.runs import (
     pending_summary,
     run_entry,
     run_status,
+    training_losses,
 )
 
 MODEL_ORDER = MODEL_NAMES  # the order of the tables' rows
@@ -191,6 +192,22 @@ class AbstractExperiment(abc.ABC):
     def console(self, results: dict[str, Any]) -> list[str]:
         """The table that ``mdann reproduce`` prints, from ``results.json``'s contents."""
 
+    def _draw_training_losses(self, layout: Layout, panels: dict[str, Setting]) -> list[str]:
+        """``{name}_training_loss.png``: every trained method's loss curve, one panel per setting of
+        ``panels`` (its title -> setting); nothing when no run has a history."""
+        histories = {
+            title: {model: losses for model in MODEL_ORDER if (losses := training_losses(layout.run(setting, model) / "history.jsonl"))}
+            for title, setting in panels.items()
+        }
+        histories = {title: by_model for title, by_model in histories.items() if by_model}
+        if not histories:
+            return []
+        from mdann import figures
+
+        path = layout.figures / f"{self.name}_training_loss.png"
+        figures.training_loss_figure(histories, path, title=f"{self.title}: training loss")
+        return [path.name]
+
     def _method_statuses(self, layout: Layout, setting: Setting, preset: dict[str, Any], failures: list[str],
                          carried: dict[str, Any] | None) -> dict[str, str]:
         """``{method: status}`` of the methods of ``setting`` that have neither metrics nor a carried entry."""
@@ -236,11 +253,13 @@ class MethodTable(AbstractExperiment):
         """A table whose methods include a carried one keeps the figures already on disk (drawn when
         that run's curves existed) rather than redrawing them without it."""
         directory = layout.figures
+        losses = self._draw_training_losses(layout, {self.setting.key: self.setting})
         if any(entry.get("carried") for entry in table.values()):
-            return [file for file in (f"{self.name}_trajectories.png", f"{self.name}_accumulated_error.png") if (directory / file).exists()]
+            kept = [file for file in (f"{self.name}_trajectories.png", f"{self.name}_accumulated_error.png") if (directory / file).exists()]
+            return kept + losses
         curves = {model: c for model in MODEL_ORDER if (c := _curves(layout.run(self.setting, model) / "curves.npz")) is not None}
         if not curves:
-            return []
+            return losses
         from mdann import figures
         from mdann.data import load_dataset
 
@@ -256,7 +275,7 @@ class MethodTable(AbstractExperiment):
         path = directory / f"{self.name}_accumulated_error.png"
         figures.accumulated_error_figure(curves, path, title=f"{self.title}: mean over test trajectories")
         files.append(path.name)
-        return files
+        return files + losses
 
     def markdown(self, table, files, seeds, waiting, floor, carried_source):
         lines = [f"## {self.title}", "",
@@ -373,14 +392,15 @@ class ParameterSweep(AbstractExperiment):
         return cells
 
     def draw_figures(self, layout, table, per_trajectory):
+        losses = self._draw_training_losses(layout, {f"{self.parameter} = {self._key(s)}": s for s in self.settings})
         if not per_trajectory:
-            return []
+            return losses
         from mdann import figures
 
         path = layout.figures / f"{self.name}_boxplot.png"
         figures.stiffness_figure(per_trajectory, path, title=self.title + " (per-trajectory errors, 15 s)",
                                  axis_label=f"{self.parameter} ({self.unit})" if self.unit else self.parameter)
-        return [path.name]
+        return [path.name, *losses]
 
     def markdown(self, table, files, seeds, waiting, floor, carried_source):
         lines = [f"## {self.title}", ""]

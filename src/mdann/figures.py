@@ -3,7 +3,8 @@
 - :func:`trajectory_figure`: ground truth beside each method on one test trajectory (paper Fig. 3, 5);
 - :func:`accumulated_error_figure`: accumulated and instantaneous MSE of position and energy over
   time on log axes (Fig. 4, 6);
-- :func:`stiffness_figure`: box plots of per-trajectory MSE_E (and MSE_q) against m2 (Fig. 7).
+- :func:`stiffness_figure`: box plots of per-trajectory MSE_E (and MSE_q) against m2 (Fig. 7);
+- :func:`training_loss_figure`: each method's training loss against the step (not in the paper).
 """
 
 from __future__ import annotations
@@ -117,6 +118,31 @@ def accumulated_error_figure(curves: Mapping[str, Mapping[str, np.ndarray]], pat
         axis.set_ylabel(unit)
         axis.grid(True, which="major", alpha=0.3)
     axes[0].legend(title="accumulated (solid), instantaneous (faint)", fontsize=8, title_fontsize=8)
+    figure.suptitle(title, fontsize=11)
+    figure.tight_layout()
+    _save(figure, path)
+    plt.close(figure)
+
+
+def training_loss_figure(
+    panels: Mapping[str, Mapping[str, tuple[np.ndarray, np.ndarray]]], path: Path, *, title: str
+) -> None:
+    """The training loss against the optimizer step, one line per method and one panel per entry of
+    ``panels`` (``{panel title: {method: (steps, losses)}}``; one panel for a table, one per value of a
+    sweep), log y-axis. Non-finite losses (skipped steps) are left out."""
+    plt = _pyplot()
+    figure, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4), squeeze=False)
+    for axis, (panel, histories) in zip(axes[0], panels.items()):
+        for name, (steps, losses) in histories.items():
+            steps, losses = np.asarray(steps, dtype=float), np.asarray(losses, dtype=float)
+            shown = np.isfinite(losses) & (losses > 0)
+            axis.plot(steps[shown], losses[shown], color=COLORS.get(name, "tab:purple"), lw=1.2, label=LABELS.get(name, name))
+        axis.set_yscale("log")
+        axis.set_xlabel("optimizer step")
+        axis.set_ylabel("training loss (scaled window MSE)")
+        axis.set_title(panel, fontsize=9)
+        axis.grid(True, which="major", alpha=0.3)
+        axis.legend(fontsize=7)  # each panel its own: a sweep's values need not have the same methods
     figure.suptitle(title, fontsize=11)
     figure.tight_layout()
     _save(figure, path)

@@ -130,8 +130,8 @@ _worker_state = {"task_running": False, "stopping": False}
 
 
 def _stop_worker(signum, frame) -> None:
-    """SIGTERM / SIGINT in a worker: interrupt the running task (a training checkpoints and stops),
-    refuse any later one, and leave at once when idle (nothing to save)."""
+    """SIGTERM / SIGINT in a worker: interrupt the running task (a training checkpoints and stops,
+    then the worker leaves: see :func:`_worker_task`), and leave at once when idle (nothing to save)."""
     _worker_state["stopping"] = True
     if _worker_state["task_running"]:
         raise KeyboardInterrupt
@@ -150,6 +150,10 @@ def _worker_task(function: Callable[..., Any]) -> Callable[..., Any]:
             return function(*args)
         finally:
             _worker_state["task_running"] = False
+            if _worker_state["stopping"]:
+                # The parent is leaving the pool and waits for this process to end, not for a result:
+                # an interrupted worker that went back to the task queue would keep it waiting forever.
+                os._exit(130)
 
     return task
 
@@ -188,7 +192,11 @@ class WorkerPool(concurrent.futures.ProcessPoolExecutor):
             if worker.is_alive():
                 worker.terminate()
         for worker in workers:
-            worker.join(timeout=120)
+            worker.join(timeout=120)  # a training writes its checkpoint first
+        for worker in workers:
+            if worker.is_alive():
+                worker.kill()  # never left waiting: a worker that did not stop in time is ended
+                worker.join()
         return False
 
 

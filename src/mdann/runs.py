@@ -220,6 +220,25 @@ def history_records(history: Path) -> list[tuple[int, float, bool]] | None:
     return records
 
 
+def training_losses(history: Path) -> tuple[list[int], list[float]] | None:
+    """``(steps, losses)`` of the logged steps of ``history.jsonl`` (a lost loss, written as null,
+    is NaN), or None without a readable record."""
+    try:
+        lines = history.read_text().splitlines()
+    except OSError:
+        return None
+    steps, losses = [], []
+    for line in lines:
+        try:
+            record = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(record, dict) and "loss" in record and "step" in record:
+            steps.append(int(record["step"]))
+            losses.append(float("nan") if record["loss"] is None else float(record["loss"]))
+    return (steps, losses) if steps else None
+
+
 def training_wall_time(history: Path) -> tuple[float, int] | None:
     """Wall seconds of a training over all its sittings, and their number, from ``history.jsonl``
     (``run.json`` describes only the last sitting). None when there is no readable history."""
