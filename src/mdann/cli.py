@@ -164,7 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
         "predict",
         help="roll a trained model out from a given state and write the trajectory",
         description="Roll the model of MODEL (a model file or a run directory) out from (q0, v0) to --t-end with "
-        "SPEC's evaluation solver (dopri5, float64) and print the constraint violation; with --out, write t, q, v "
+        "the evaluation solver (dopri5 at rtol 1e-6, atol 1e-9, float64) and print the constraint violation; with --out, write t, q, v "
         "to an .npz file. q0 and v0 list the bodies' Cartesian coordinates body by body (x1,y1,x2,y2,...) and must "
         "satisfy the system's constraints (write --q0=-1,0,... when the first number is negative). Of a --seeds run, "
         "the first seed's model.",
