@@ -137,15 +137,21 @@ def load_checkpoint(path: Path, template_model, template_opt_state) -> tuple[dic
 
 
 def load_run(run: str | Path, dataset: Dataset) -> tuple[AbstractDynamicsModel, dict[str, Any]]:
-    """The trained model of run directory ``run`` (its last checkpoint) and the checkpoint header.
-    Only the model's leaves are read (they come first in the file); the optimizer state is not built."""
-    path = Path(run) / CHECKPOINT
-    header = read_checkpoint_header(path)
-    require_same_system(header, dataset, f"the run in {run}")
-    check_against_summary(Path(run), path, header)
-    template = _template(header["config"], header["system"])
+    """The trained model of run directory ``run`` (its last checkpoint) and the checkpoint header,
+    refused unless it was trained on ``dataset``'s system. Only the model's leaves are read (they
+    come first in the file); the optimizer state is not built."""
+    return _run_model(Path(run), dataset)
+
+
+def _run_model(run: Path, dataset: Dataset | None = None) -> tuple[AbstractDynamicsModel, dict[str, Any]]:
+    """The model in ``run``'s checkpoint, checked against its hash, ``dataset``'s system (when given)
+    and the run's ``run.json``, built from the header alone."""
+    path = run / CHECKPOINT
     header, leaves = _checked_payload(path)
-    return _deserialise(path, leaves, template), header
+    if dataset is not None:
+        require_same_system(header, dataset, f"the run in {run}")
+    check_against_summary(run, path, header)
+    return _deserialise(path, leaves, _template(header["config"], header["system"])), header
 
 
 def require_same_system(header: dict[str, Any], dataset: Dataset, what: str) -> None:
@@ -237,10 +243,6 @@ def load_model(source: str | Path) -> tuple[AbstractDynamicsModel, dict[str, Any
     if not source.exists():
         raise MdannError(f"no run directory or model file at {source}")
     if source.is_dir():
-        path = source / CHECKPOINT
-        header, leaves = _checked_payload(path)
-        check_against_summary(source, path, header)
-    else:
-        path = source
-        header, leaves = _read_model_file(path)
-    return _deserialise(path, leaves, _template(header["config"], header["system"])), header
+        return _run_model(source)
+    header, leaves = _read_model_file(source)
+    return _deserialise(source, leaves, _template(header["config"], header["system"])), header

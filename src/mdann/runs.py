@@ -2,7 +2,9 @@
 each run and of the exact dynamics, the status of a cell that has no result yet, training times from
 histories, the mast's deployments, and results carried over from elsewhere (``carried.json``).
 
-Nothing here computes a metric or imports JAX: the experiments and the report build on these readings.
+Nothing here computes a metric, and nothing imports JAX at import time (the evaluation file names
+are read from :mod:`mdann.metrics` when a path needs them): the experiments and the report build on
+these readings.
 """
 
 from __future__ import annotations
