@@ -421,3 +421,52 @@ def test_a_dataset_larger_than_the_memory_limit_is_refused_before_it_starts(tmp_
     assert_one_line_error(code, stderr, "($MDANN_MAX_MEMORY)")
     code, _, _ = run(capsys, *small, "--max-memory", "64M")
     assert code == 0 and (tmp_path / "y" / "dataset.json").exists()
+
+
+def test_compiled_memory_counts_the_residuals_a_reverse_pass_keeps():
+    """XLA's count, the instrument of the training-step check, against an analytic one: the gradient
+    of a 200-step scan keeps each step's two (B, 256) activations, 200 × B × 256 × 4 × 2 bytes."""
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    from mdann.train import compiled_memory
+
+    def loss(w, x):
+        def body(x, _):
+            return jnp.tanh(jnp.tanh(x @ w) @ w.T) + x, None
+
+        return jnp.sum(jax.lax.scan(body, x, None, length=200)[0] ** 2)
+
+    gradient = eqx.filter_jit(jax.grad(loss))
+    w = jnp.full((64, 256), 0.01, jnp.float32)
+    for rows in (100, 400):
+        residuals = 200 * rows * 256 * 4 * 2
+        assert residuals <= compiled_memory(gradient, w, jnp.ones((rows, 64), jnp.float32)) <= 1.5 * residuals
+
+
+def test_a_training_step_beyond_the_memory_limit_is_refused_before_it_writes_anything(tiny_datasets, tmp_path, capsys, monkeypatch):
+    """The step's working memory (XLA's buffers for the batch's solve and its reverse pass) is checked
+    once its integrator is known and before anything is written: it grows with the batch, and a
+    limit above the parameters' memory but below the step's is refused in one line, leaving no
+    directory."""
+    from mdann import train as training
+    from mdann.config import TrainConfig
+
+    coupled, dataset = tiny_datasets["coupled"]
+    estimates = []
+    measure = training.step_working_memory
+    monkeypatch.setattr(training, "step_working_memory", lambda step, args: estimates.append(measure(step, args)) or estimates[-1])
+    for batch in (4, 8, 16):
+        config = TrainConfig(model="clnn", steps=1, batch=batch, integrator="rk4", substeps=32)
+        training.train(dataset, config, tmp_path / f"batch-{batch}", report=lambda line: None, progress=False)
+    growth = np.diff(estimates)
+    assert growth[0] > 0 and abs(growth[1] / growth[0] - 2) < 0.2  # linear in the batch
+
+    parameters = 5 * 4 * 134_412  # OPTIMIZER_COPIES float32 copies of clnn's parameters: 2.6 MiB
+    assert parameters < 3.5 * 2**20 < estimates[-1]
+    code, stdout, stderr = run(capsys, "train", "clnn", "--data", coupled, "--out", tmp_path / "run", "--steps", "2", "--batch", "16",
+                               "--integrator", "rk4", "--substeps", "32", "--max-memory", "3.5M")
+    *printed, error = stderr.splitlines()  # the integrator's floor is measured (and printed) first: the step depends on it
+    assert code == 2 and "Traceback" not in stderr and printed[0].startswith("integrator floor") and len(printed) == 2
+    assert error.startswith("mdann: error: a training step of clnn (16 windows of 5 samples, rk4 ×32 substeps) would need about")
+    assert not (tmp_path / "run").exists()

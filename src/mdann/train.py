@@ -418,14 +418,30 @@ class TwoPartStep:
         # that its id is not reused: JAX must not trace the two parts on two threads at once
         self._traced: dict[tuple, Any] = {}
 
-    def __call__(self, params, static, opt_state, guard, step_number, q, v, times, scale_q, scale_v, levels=None):
-        batch = q.shape[0]
+    def _parts(self, batch: int) -> tuple[int, Integrator, Integrator] | None:
+        """Where a batch of ``batch`` sorted windows splits, and the integrators of its easy and hard
+        parts; None when it is solved as one group."""
         groups = self.integrator.group_count(batch)
         if groups == 1:
+            return None
+        return batch - batch // groups, dataclasses.replace(self.integrator, groups=groups - 1), dataclasses.replace(self.integrator, groups=1)
+
+    def working_memory(self, params, static, opt_state, guard, step_number, q, v, times, scale_q, scale_v, levels=None) -> int:
+        """Bytes of the two parts, which run at once (:func:`step_working_memory`); the update after
+        them holds the parameters and optimizer state that :func:`check_training` counts."""
+        parts = self._parts(q.shape[0])
+        if parts is None:
+            return compiled_memory(self.whole, params, static, opt_state, guard, step_number, q, v, times, scale_q, scale_v, levels)
+        split, easy, hard = parts
+        return (compiled_memory(_compiled_part, self.losses, easy, params, static, q[:split], v[:split], times, scale_q, scale_v)
+                + compiled_memory(_compiled_part, self.losses, hard, params, static, q[split:], v[split:], times, scale_q, scale_v))
+
+    def __call__(self, params, static, opt_state, guard, step_number, q, v, times, scale_q, scale_v, levels=None):
+        batch = q.shape[0]
+        parts = self._parts(batch)
+        if parts is None:
             return self.whole(params, static, opt_state, guard, step_number, q, v, times, scale_q, scale_v, levels)
-        split = batch - batch // groups
-        easy = dataclasses.replace(self.integrator, groups=groups - 1)
-        hard = dataclasses.replace(self.integrator, groups=1)
+        split, easy, hard = parts
         arguments = (times, scale_q, scale_v)
         leaves, structure = jax.tree_util.tree_flatten(params)
         key = (id(static), structure, tuple((leaf.shape, leaf.dtype) for leaf in leaves), q.shape, q.dtype, times.shape)
@@ -475,6 +491,21 @@ def _per_window_value_and_grad(losses: Callable, integrator: Integrator, params,
     zero = (jnp.zeros((), q.dtype), jax.tree_util.tree_map(jnp.zeros_like, params))
     (total, grads), _ = jax.lax.scan(accumulate, zero, (jnp.asarray(levels), split(q), split(v)))
     return total / batch, jax.tree_util.tree_map(lambda g: g / batch, grads)
+
+
+def compiled_memory(function: Callable, *args) -> int:
+    """Bytes XLA assigns to one call of ``function`` (an ``eqx.filter_jit``) on ``args``: arguments,
+    outputs and temporaries, all fixed when the program is compiled. Compiling here is not wasted:
+    the call that follows finds the program in JAX's compilation cache."""
+    stats = function.lower(*args).compile().compiled.memory_analysis()
+    return int(stats.argument_size_in_bytes + stats.output_size_in_bytes + stats.temp_size_in_bytes)
+
+
+def step_working_memory(step: Callable, args: tuple) -> int:
+    """Bytes one call of the training step ``step`` (:func:`make_step`'s result) needs on ``args``:
+    the residuals its reverse pass keeps for every solver step of the batch, the activations of the
+    model, the batch, parameters and optimizer state, as XLA's buffer assignment counts them."""
+    return step.working_memory(*args) if isinstance(step, TwoPartStep) else compiled_memory(step, *args)
 
 
 def training_step(config: TrainConfig, integrator: Integrator):
@@ -618,16 +649,23 @@ def train(
     if resume and not checkpoint_path.exists():
         raise MdannError(f"nothing to resume: {checkpoint_path} does not exist")
     check_training(config, dataset, max_memory=max_memory)  # a refused configuration writes nothing
+    created = not out.exists()
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as error:
         raise MdannError(f"cannot create the run directory {out}: {error.strerror}") from None
     if not os.access(out, os.W_OK):
         raise MdannError(f"the run directory {out} is not writable")
-    with _io.DirectoryLock(out):
-        if not resume and checkpoint_path.exists():
-            raise MdannError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
-        return _train_locked(dataset, config, out, resume=resume, until=until, report=report, progress=progress, integrator=integrator)
+    try:
+        with _io.DirectoryLock(out):
+            if not resume and checkpoint_path.exists():
+                raise MdannError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+            return _train_locked(dataset, config, out, resume=resume, until=until, report=report, progress=progress,
+                                 integrator=integrator, max_memory=max_memory)
+    except ConfigurationError:  # a training step beyond the memory limit, refused before it wrote anything
+        if created and not any(out.iterdir()):
+            out.rmdir()
+        raise
 
 
 OPTIMIZER_COPIES = 5  # parameters, gradients, two AdamW moments, the update: floats held per parameter
@@ -663,7 +701,8 @@ class TrainState(typing.NamedTuple):
 
 
 def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: bool, until: int | None,
-                  report: Callable[[str], None], progress: bool, integrator: tuple[Integrator, dict[str, float]] | None) -> TrainResult:
+                  report: Callable[[str], None], progress: bool, integrator: tuple[Integrator, dict[str, float]] | None,
+                  max_memory: str | None = None) -> TrainResult:
     """:func:`train` once the run directory exists and is locked."""
     checkpoint_path = out / CHECKPOINT
     dtype = DTYPES[config.dtype]
@@ -696,7 +735,6 @@ def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: b
     report(f"{config.model}: {parameter_count(model) // config.seeds} parameters{seeds_note}, {plan}, training with {integrator.describe()}")
 
     history_path = out / HISTORY
-    _io.atomic_write_bytes(history_path, "".join(line + "\n" for line in _read_history(history_path, start)).encode())
     step_fn = training_step(config, integrator)
     seed_list = [config.seed + i for i in range(config.seeds)]
     scale_q, scale_v = jnp.asarray(scales[0], dtype), jnp.asarray(scales[1], dtype)
@@ -739,7 +777,23 @@ def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: b
 
     from tqdm import tqdm
 
-    started = first_step = time.perf_counter()
+    def step_arguments(step: int, state: TrainState) -> tuple:
+        """The arguments of ``step_fn`` for training step ``step`` from ``state``."""
+        stage = stage_at(step)
+        window_q, window_v, times, difficulty = stage_arrays(stage)
+        ordered = order_by_difficulty(np.stack([batch_indices(s, step, window_q.shape[0], stage.batch) for s in seed_list]), difficulty)
+        levels = group_levels(ordered, difficulty, integrator)
+        index = ordered[0] if config.seeds == 1 else ordered
+        return (state.params, static, state.opt_state, state.guard, jnp.asarray(step, jnp.int32), jnp.asarray(window_q[index]),
+                jnp.asarray(window_v[index]), times, scale_q, scale_v, None if levels is None else jnp.asarray(levels))
+
+    started = first_step = time.perf_counter()  # the check below compiles the step: its time is the first step's
+    for stage in stages:
+        if stage.stop > start:
+            require_memory(f"a training step of {config.model} ({stage.batch} windows of {stage.window} samples, {integrator.describe()})",
+                           step_working_memory(step_fn, step_arguments(max(stage.first, start), TrainState(start, params, opt_state, guard))),
+                           max_memory)
+    _io.atomic_write_bytes(history_path, "".join(line + "\n" for line in _read_history(history_path, start)).encode())
     loss = grad_norm = jnp.nan
     first_record = True
     with history_path.open("a") as history, tqdm(
@@ -751,15 +805,7 @@ def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: b
         try:
             for step in range(start, stop):
                 stage = stage_at(step)
-                window_q, window_v, times, difficulty = stage_arrays(stage)
-                ordered = order_by_difficulty(np.stack([batch_indices(s, step, window_q.shape[0], stage.batch) for s in seed_list]), difficulty)
-                levels = group_levels(ordered, difficulty, integrator)
-                index = ordered[0] if config.seeds == 1 else ordered
-                new_params, new_opt_state, new_guard, loss, grad_norm = step_fn(
-                    state.params, static, state.opt_state, state.guard, jnp.asarray(step, jnp.int32), jnp.asarray(window_q[index]), jnp.asarray(window_v[index]),
-                    times, scale_q, scale_v,
-                    None if levels is None else jnp.asarray(levels),
-                )
+                new_params, new_opt_state, new_guard, loss, grad_norm = step_fn(*step_arguments(step, state))
                 state = TrainState(step + 1, new_params, new_opt_state, new_guard)  # an interrupt sees the old or the new state, never a mix
                 done = step + 1
                 if step == start:
@@ -778,7 +824,7 @@ def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: b
                         record["seed_losses"] = [_finite_or_none(x) for x in seed_losses.tolist()]
                     if config.schedule:
                         record["window"] = stage.window
-                    masses = _learned_masses(eqx.combine(new_params, static), config.seeds, window_q.shape[-1])
+                    masses = _learned_masses(eqx.combine(new_params, static), config.seeds, dataset.train.q.shape[-1])
                     if masses is not None:
                         record["masses"] = masses
                     history.write(json.dumps(record) + "\n")
