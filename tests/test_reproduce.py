@@ -16,8 +16,9 @@ import mdann
 from mdann import paper
 from mdann.cli import main
 from mdann.reproduce import (
-    EXPERIMENTS, MODEL_ORDER, PrepareTask, TaskQueue, TrainingTask, prepare_setting, preset, reproduce, training_config,
+    EXPERIMENTS, MODEL_ORDER, PrepareTask, TrainingTask, prepare_setting, preset, reproduce, training_config,
 )
+from mdann.workers import TaskQueue
 from mdann.rollout import Integrator
 from mdann.report import _code_revisions, pending
 from mdann.runs import Layout, median_step_seconds, training_wall_time
@@ -187,8 +188,8 @@ def test_a_preset_with_tight_evaluation_scores_each_run_and_the_floor_twice(tmp_
     from mdann import reproduce as reproduce_module
     from mdann.cli import _print_results
 
-    assert preset("paper").tight_evaluation and not preset("quick").tight_evaluation
-    monkeypatch.setitem(reproduce_module.PRESETS, "smoke", dataclasses.replace(preset("smoke"), tight_evaluation=True))
+    assert preset("paper").evaluations == ("spec", "tight") and preset("quick").evaluations == ("spec",)
+    monkeypatch.setitem(reproduce_module.PRESETS, "smoke", dataclasses.replace(preset("smoke"), evaluations=("spec", "tight")))
     results = reproduce(["table1"], "smoke", tmp_path, models=["node"], workers=1, say=lambda line: None)
     tight = "dopri5 rtol 1e-09 atol 1e-12"
     entry, floor = results["table1"]["node"], results["evaluation_floor"]["table1"]
@@ -408,3 +409,48 @@ def test_the_stiffness_box_plot_marks_a_carried_mean(tmp_path, monkeypatch):
     (legend,) = figure.legends
     assert [text.get_text() for text in legend.get_texts()] == ["CLNN", "mean only (values not kept)"]
     assert np.allclose([c for c in position.collections if len(c.get_offsets())][0].get_offsets(), [[1.0, 0.5]])
+
+
+def test_the_scheduler_runs_tasks_it_knows_nothing_about_on_any_executor():
+    """workers.run_tasks on a thread pool with tasks of its own kind: every task runs once, never more
+    than one per slot at a time, and a finished task's follow-ups are run too."""
+    import concurrent.futures
+    import dataclasses
+    import threading
+    import time
+
+    from mdann.workers import run_tasks
+
+    lock, running, most, ran = threading.Lock(), [0], [0], []
+
+    def work(name: str) -> str:
+        with lock:
+            running[0] += 1
+            most[0] = max(most[0], running[0])
+        time.sleep(0.02)
+        with lock:
+            running[0] -= 1
+            ran.append(name)
+        return name
+
+    @dataclasses.dataclass(frozen=True)
+    class Job:
+        label: str
+        estimated_seconds: float = 1.0
+        program_kind: str = "job"
+        awaited: bool = False
+
+        @property
+        def work(self):
+            return work, (self.label,)
+
+    def finished(job: Job, future: concurrent.futures.Future) -> list[Job]:
+        assert future.result() == job.label
+        return [Job(f"{job.label}/after")] if job.awaited else []
+
+    jobs = [Job("prepare", 100.0, "prepare", True), *(Job(f"job {i}", float(i)) for i in range(5))]
+    with concurrent.futures.ThreadPoolExecutor(4) as executor:
+        run_tasks(executor, jobs, 2, finished, poll_seconds=0.01)
+    assert sorted(ran) == sorted([job.label for job in jobs] + ["prepare/after"])
+    assert ran[0] == "prepare" or ran[1] == "prepare"  # the costliest goes first
+    assert most[0] == 2  # two slots: the thread pool's two other threads stay idle

@@ -11,6 +11,7 @@ import os
 import pytest
 
 from mdann import reproduce as reproduce_module
+from mdann import workers
 from mdann.experiments import EXPERIMENTS
 from mdann.reproduce import reproduce
 
@@ -73,10 +74,10 @@ def test_table3_smoke_reports_the_exact_deployments(tmp_path):
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two cores")
 def test_workers_are_pinned_one_per_core():
     cores = sorted(os.sched_getaffinity(0))
-    assert reproduce_module.worker_cores(len(cores)) == tuple(cores)
-    assert reproduce_module.worker_cores(1) == ()  # a lone worker keeps every core for XLA's threads
+    assert workers.worker_cores(len(cores)) == tuple(cores)
+    assert workers.worker_cores(1) == ()  # a lone worker keeps every core for XLA's threads
     assert "EQX_ON_ERROR" not in os.environ and "XLA_PYTHON_CLIENT_PREALLOCATE" not in os.environ
-    with reproduce_module.worker_pool(2) as pool:
+    with workers.worker_pool(2) as pool:
         # two tasks that overlap in time, so that both workers answer
         answers = list(pool.map(_affinity_after, [1.0, 1.0]))
     assert sorted(affinity for affinity, _, _ in answers) == [[cores[0]], [cores[1]]]
@@ -95,7 +96,7 @@ def test_leaving_the_pool_ends_a_worker_in_the_middle_of_a_task(tmp_path):
     marker = tmp_path / "running"
     started = time.perf_counter()
     with pytest.raises(RuntimeError, match="a task failed"):
-        with reproduce_module.worker_pool(2) as pool:
+        with workers.worker_pool(2) as pool:
             busy = pool.submit(_sleep_in_task, str(marker), 60.0)
             while not marker.exists() and time.perf_counter() - started < 60:
                 time.sleep(0.05)
@@ -103,18 +104,18 @@ def test_leaving_the_pool_ends_a_worker_in_the_middle_of_a_task(tmp_path):
             # the other worker finishes a task and waits for the next one, holding the task queue's lock
             assert pool.submit(_quick_task, 2).result(timeout=60) == 4
             time.sleep(0.5)
-            workers = list(pool._processes.values())
+            processes = list(pool._processes.values())
             raise RuntimeError("a task failed")
     assert time.perf_counter() - started < 40  # not the 60 s task, nor the 120 s join timeout
     # The parent no longer waits for its workers (the hang this test is about). That every worker has
     # also ended is not asserted: in about 1 of 6 runs of this module under pytest-xdist one of them was
     # still alive 10 s later (not seen in standalone runs; not understood); end it so later tests start clean.
-    for worker in workers:
+    for worker in processes:
         worker.join(timeout=10)
         if worker.is_alive():
             worker.kill()
             worker.join()
-    assert len(workers) == 2
+    assert len(processes) == 2
 
 
 def _sleep_in_task(marker: str, seconds: float) -> None:
@@ -125,14 +126,14 @@ def _sleep_in_task(marker: str, seconds: float) -> None:
     time.sleep(seconds)
 
 
-_sleep_in_task = reproduce_module._worker_task(_sleep_in_task)
+_sleep_in_task = workers.worker_task(_sleep_in_task)
 
 
 def _quick_task(value: int) -> int:
     return value * value
 
 
-_quick_task = reproduce_module._worker_task(_quick_task)
+_quick_task = workers.worker_task(_quick_task)
 
 
 def _affinity_after(seconds: float) -> tuple[list[int], float, str | None]:

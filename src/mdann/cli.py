@@ -133,7 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--option", action="append", metavar="NAME=VALUE", help="model option, e.g. width=128 (repeatable)")
     train.add_argument("--checkpoint-every", type=_positive_int, default=D["checkpoint_every"])
     train.add_argument("--log-every", type=_positive_int, default=D["log_every"])
-    train.add_argument("--max-memory", metavar="SIZE", help="memory limit of the model and optimizer state (8G, off; default: half the memory available)")
+    train.add_argument("--max-memory", metavar="SIZE", help="memory limit of the model, its optimizer state and one training step's working memory (8G, off; default: half the memory available)")
     train.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
 
     evaluate = commands.add_parser(
@@ -321,9 +321,9 @@ def _number(value: float | None) -> str:
 def command_evaluate(args: argparse.Namespace) -> int:
     from mdann import _io
     from mdann.data import load_dataset
-    from mdann.metrics import EVALUATION_INTEGRATOR, TIGHT_EVALUATION_INTEGRATOR, evaluate_model, evaluate_run
+    from mdann.metrics import EVALUATIONS, evaluate_model, evaluate_run
 
-    integrator = TIGHT_EVALUATION_INTEGRATOR if args.tight else EVALUATION_INTEGRATOR
+    integrator = EVALUATIONS["tight" if args.tight else "spec"].integrator
     if args.run.is_dir():
         metrics = evaluate_run(args.run, load_dataset(args.data), integrator=integrator)
     else:

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from typing import Any, ClassVar
 
 from mdann import _io, paper
-from mdann.catalog import LABELS, MODEL_NAMES
+from mdann.catalog import EXTRA_EVALUATIONS, LABELS, MODEL_NAMES, PRIMARY_EVALUATION
 from mdann.errors import ConfigurationError
 from mdann.runs import (
     CARRIED_FILE,
@@ -57,7 +57,7 @@ class Preset:
     mast_units: tuple[int, ...] = (5, 10, 15)  # Table 3, exact inverse dynamics
     learned_mast_units: tuple[int, ...] = (5,)  # Table 3, learned control
     control_steps: tuple[int, int] = (300, 2000)  # Adam, then L-BFGS steps of the learned control
-    tight_evaluation: bool = False  # also evaluate with metrics.TIGHT_EVALUATION_INTEGRATOR (not in SPEC)
+    evaluations: tuple[str, ...] = (PRIMARY_EVALUATION,)  # how every run and the exact dynamics are scored (catalog.EVALUATION_NAMES)
 
 
 PRESETS = {
@@ -67,7 +67,7 @@ PRESETS = {
     ),
     "quick": Preset("quick", "the paper's data, 400 optimizer steps (minutes per experiment)", 100, 100, 400, control_steps=(300, 800)),
     "paper": Preset(
-        "paper", "the full SPEC protocol: 100 / 100 trajectories, 8000 steps of 200 windows", 100, 100, 8000, tight_evaluation=True,
+        "paper", "the full SPEC protocol: 100 / 100 trajectories, 8000 steps of 200 windows", 100, 100, 8000, evaluations=("spec", "tight"),
     ),
 }
 
@@ -102,8 +102,9 @@ def _ratio(ours: dict[str, float] | None, theirs: dict[str, float] | None) -> st
     return f"{ours['mean'] / theirs['mean']:.2g}×"
 
 
-def _tight_heading(entries: list[dict[str, Any]]) -> str:
-    integrator = next(entry["tight"].get("integrator", "a tighter solver") for entry in entries)
+def _evaluation_heading(name: str, entries: list[dict[str, Any]]) -> str:
+    """The heading of the tables of the extra evaluation ``name`` over ``entries`` (which hold it)."""
+    integrator = next(entry[name].get("integrator", f"the {name} solver") for entry in entries)
     return f"Evaluated again with {integrator} (not SPEC's solver; the paper preset only), mean ± std over test trajectories:"
 
 
@@ -111,19 +112,22 @@ def _label(model: str, entry: dict[str, Any]) -> str:
     return LABELS[model] + carried_mark(entry)
 
 
-def _tight_table(table: dict[str, Any], floor: dict[str, Any]) -> list[str]:
-    """The methods' and the exact dynamics' errors with the tight evaluation solver, where evaluated."""
-    rows = [(_label(m, table[m]), table[m]) for m in MODEL_ORDER if "tight" in table.get(m, {})]
-    if "tight" in floor:
-        rows.append((LABELS[FLOOR], floor))
-    if not rows:
-        return []
-    lines = ["", _tight_heading([entry for _, entry in rows]), "",
-             "| method | MSE_q (m²) | MSE_E (J²) | MSE_q first 5 s | MSE_E first 5 s | RK4 fallbacks / failed |", "|---|---|---|---|---|---|"]
-    for label, entry in rows:
-        tight = entry["tight"]
-        lines.append(f"| {label} | " + " | ".join(_value(tight.get(k)) for k in ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s"))
-                     + f" | {tight.get('fallback_rollouts', 0)} / {tight.get('failed_rollouts', 0)} |")
+def _extra_evaluation_tables(table: dict[str, Any], floor: dict[str, Any]) -> list[str]:
+    """For each evaluation beside SPEC's (:data:`mdann.catalog.EXTRA_EVALUATIONS`), the methods' and
+    the exact dynamics' errors with it, where evaluated."""
+    lines: list[str] = []
+    for name in EXTRA_EVALUATIONS:
+        rows = [(_label(m, table[m]), table[m]) for m in MODEL_ORDER if name in table.get(m, {})]
+        if name in floor:
+            rows.append((LABELS[FLOOR], floor))
+        if not rows:
+            continue
+        lines += ["", _evaluation_heading(name, [entry for _, entry in rows]), "",
+                  "| method | MSE_q (m²) | MSE_E (J²) | MSE_q first 5 s | MSE_E first 5 s | RK4 fallbacks / failed |", "|---|---|---|---|---|---|"]
+        for label, entry in rows:
+            other = entry[name]
+            lines.append(f"| {label} | " + " | ".join(_value(other.get(k)) for k in ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s"))
+                         + f" | {other.get('fallback_rollouts', 0)} / {other.get('failed_rollouts', 0)} |")
     return lines
 
 
@@ -305,7 +309,7 @@ class MethodTable(AbstractExperiment):
                 f"| {floor.get('fallback_rollouts', 0)} / {floor.get('failed_rollouts', 0)} | |"
             )
             lines += ["", FLOOR_NOTE]
-        lines += _tight_table(table, floor)
+        lines += _extra_evaluation_tables(table, floor)
         lines.append("")
         lines += _carried_note(list(table.values()), carried_source)
         if seeds > 1:
@@ -324,9 +328,9 @@ class MethodTable(AbstractExperiment):
     def console(self, results):
         table = results.get(self.name, {})
         floor = results.get("evaluation_floor", {}).get(self.name, {})
-        tight = any("tight" in entry for entry in [*table.values(), floor])  # the paper preset's second evaluation
+        extra = [name for name in EXTRA_EVALUATIONS if any(name in entry for entry in [*table.values(), floor])]  # the paper preset's "tight"
         lines = [f"{'method':<13}{'MSE_q ours':>22}{'MSE_q paper':>22}{'MSE_E ours':>22}{'MSE_E paper':>22}"
-                 + (f"{'MSE_E tight solver':>22}" if tight else "")]
+                 + "".join(f"{f'MSE_E {name} solver':>22}" for name in extra)]
         for model in MODEL_ORDER:
             entry = table.get(model)
             if entry is None:
@@ -336,11 +340,11 @@ class MethodTable(AbstractExperiment):
             lines.append(
                 f"{LABELS[model] + carried_mark(entry):<13}{_cell(entry.get('mse_q')):>22}{_cell(reported.get('mse_q')):>22}"
                 f"{_cell(entry.get('mse_e')):>22}{_cell(reported.get('mse_e')):>22}"
-                + (f"{_cell(entry.get('tight', {}).get('mse_e')):>22}" if tight else "")
+                + "".join(f"{_cell(entry.get(name, {}).get('mse_e')):>22}" for name in extra)
             )
         if floor:  # the exact dynamics through the same evaluation solver: what the solver alone leaves
             lines.append(f"{'exact (floor)':<13}{_cell(floor.get('mse_q')):>22}{'':>22}{_cell(floor.get('mse_e')):>22}"
-                         + (f"{'':>22}{_cell(floor.get('tight', {}).get('mse_e')):>22}" if tight else ""))
+                         + (f"{'':>22}" if extra else "") + "".join(f"{_cell(floor.get(name, {}).get('mse_e')):>22}" for name in extra))
         return lines
 
 
@@ -414,13 +418,15 @@ class ParameterSweep(AbstractExperiment):
                 lines.append(f"| {value:g} | " + " | ".join(cells) + f" | {_value(floor.get(f'{value:g}', {}).get(key))} |")
             lines.append("")
         lines += [FLOOR_NOTE.replace("The last row", "The last column"), ""]
-        tight_entries = [by_value[f"{v:g}"] for by_value in [*table.values(), floor] for v in values if "tight" in by_value.get(f"{v:g}", {})]
-        if tight_entries:
-            lines += [_tight_heading(tight_entries).replace("mean ± std", "MSE_E (J², 15 s), mean ± std"), "", header, rule]
+        for name in EXTRA_EVALUATIONS:
+            evaluated = [by_value[f"{v:g}"] for by_value in [*table.values(), floor] for v in values if name in by_value.get(f"{v:g}", {})]
+            if not evaluated:
+                continue
+            lines += [_evaluation_heading(name, evaluated).replace("mean ± std", "MSE_E (J², 15 s), mean ± std"), "", header, rule]
             for value in values:
-                cells = [_value((entry := table[m].get(f"{value:g}", {})).get("tight", {}).get("mse_e"), carried_mark(entry))
+                cells = [_value((entry := table[m].get(f"{value:g}", {})).get(name, {}).get("mse_e"), carried_mark(entry))
                          for m in MODEL_ORDER if m in table]
-                cells.append(_value(floor.get(f"{value:g}", {}).get("tight", {}).get("mse_e")))
+                cells.append(_value(floor.get(f"{value:g}", {}).get(name, {}).get("mse_e")))
                 lines.append(f"| {value:g} | " + " | ".join(cells) + " |")
             lines.append("")
         missing = [f"- {LABELS[m]}, {self.parameter} = {pending_summary(waiting[m])}" for m in MODEL_ORDER if m in waiting]

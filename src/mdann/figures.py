@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from mdann.catalog import LABELS
+from mdann.catalog import EXTRA_EVALUATIONS, LABELS
 
 COLORS = {"node": "tab:orange", "mechanics-nn": "tab:green", "clnn": "tab:blue", "mdann": "tab:red", "truth": "black", "exact": "0.35"}
 
@@ -161,8 +161,8 @@ def _log_box_statistics(values: np.ndarray) -> dict[str, Any]:
 def stiffness_figure(
     per_trajectory: Mapping[str, Mapping[float, Mapping[str, list[float]]]], path: Path, *, title: str, axis_label: str = "m2 (kg)"
 ) -> None:
-    """Box plots over test trajectories of MSE_E (left), MSE_E with the tight evaluation solver (middle,
-    when any method has ``mse_e_tight``) and MSE_q (right), grouped by the swept parameter's value
+    """Box plots over test trajectories of MSE_E (left), MSE_E of each other evaluation (the middle
+    panels, when any method has ``mse_e_NAME``, e.g. ``mse_e_tight``) and MSE_q (right), grouped by the swept parameter's value
     (m2 in Figure 7; ``axis_label`` names it), one box per method; log y-axis, with the quartiles and whiskers of the log values (errors spanning decades are skewed:
     linear whiskers would always run down to the smallest value and flag only large ones).
     ``per_trajectory[method][value] = {"mse_e": [...], "mse_q": [...], "mse_e_tight": [...]}``; a cell
@@ -170,7 +170,8 @@ def stiffness_figure(
     plt = _pyplot()
     methods = list(per_trajectory)
     masses = sorted({m for by_mass in per_trajectory.values() for m in by_mass})
-    panels = [("mse_e", "MSE_E per test trajectory (J²)"), ("mse_e_tight", "MSE_E, tight solver (J²)"), ("mse_q", "MSE_q per test trajectory (m²)")]
+    panels = [("mse_e", "MSE_E per test trajectory (J²)"), *((f"mse_e_{name}", f"MSE_E, {name} solver (J²)") for name in EXTRA_EVALUATIONS),
+              ("mse_q", "MSE_q per test trajectory (m²)")]
     panels = [
         (key, unit) for key, unit in panels
         if any(key in values or key in values.get("means", {}) for by_mass in per_trajectory.values() for values in by_mass.values())

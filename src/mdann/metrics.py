@@ -9,6 +9,7 @@ to RK4 at Δt/4 and is flagged; one that fails both is counted as failed and sco
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 from pathlib import Path
 from typing import Any
@@ -19,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mdann import _io
+from mdann.catalog import EVALUATION_NAMES, evaluation_files, require_same_names
 from mdann.data import Dataset, Trajectories
 from mdann.mechanics import AbstractMechanicalSystem
 from mdann.models import ConstrainedLagrangian, body_masses, cast_floating, per_body_masses, true_dynamics
@@ -200,19 +202,54 @@ def across_seeds(per_seed: list[dict[str, Any]], first_seed: int) -> dict[str, A
     return summary
 
 
-METRICS_FILE = "metrics.json"
-CURVES_FILE = "curves.npz"
-TIGHT_METRICS_FILE = "metrics_tight.json"
-TIGHT_CURVES_FILE = "curves_tight.npz"
+METRICS_FILE, CURVES_FILE = evaluation_files("spec")
+TIGHT_METRICS_FILE, TIGHT_CURVES_FILE = evaluation_files("tight")
+
+
+@dataclasses.dataclass(frozen=True)
+class Evaluation:
+    """A named way of scoring a model on the test split: the solver of its rollouts, and the files
+    it writes into a run directory or the exact dynamics' floor directory (:func:`mdann.catalog.evaluation_files`)."""
+
+    name: str
+    integrator: Integrator
+
+    @property
+    def metrics_file(self) -> str:
+        return evaluation_files(self.name)[0]
+
+    @property
+    def curves_file(self) -> str:
+        return evaluation_files(self.name)[1]
+
+    def is_current(self, metrics: dict[str, Any] | None, dataset: Dataset, steps: int | None) -> bool:
+        """Whether ``metrics`` (read back from this evaluation's file) are this evaluation's of
+        ``dataset`` after ``steps`` training steps (:func:`is_current`)."""
+        return is_current(metrics, dataset, steps, self.integrator)
+
+
+EVALUATIONS = {
+    evaluation.name: evaluation
+    for evaluation in (
+        Evaluation("spec", EVALUATION_INTEGRATOR),
+        Evaluation("tight", TIGHT_EVALUATION_INTEGRATOR),
+    )
+}
+require_same_names("evaluations", EVALUATIONS, EVALUATION_NAMES)
+
+
+def evaluation_of(integrator: Integrator) -> Evaluation:
+    """The named evaluation that rolls out with ``integrator``."""
+    for evaluation in EVALUATIONS.values():
+        if evaluation.integrator == integrator:
+            return evaluation
+    raise ValueError(f"no evaluation rolls out with {integrator.describe()}")
 
 
 def output_files(integrator: Integrator) -> tuple[str, str]:
-    """The metrics and curves files of an evaluation with ``integrator`` (SPEC's or the tight one)."""
-    if integrator == EVALUATION_INTEGRATOR:
-        return METRICS_FILE, CURVES_FILE
-    if integrator == TIGHT_EVALUATION_INTEGRATOR:
-        return TIGHT_METRICS_FILE, TIGHT_CURVES_FILE
-    raise ValueError(f"no files for an evaluation with {integrator.describe()}")
+    """The metrics and curves files of the evaluation with ``integrator``."""
+    evaluation = evaluation_of(integrator)
+    return evaluation.metrics_file, evaluation.curves_file
 
 
 def evaluate_model(

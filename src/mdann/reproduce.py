@@ -16,12 +16,9 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
-import functools
 import json
-import multiprocessing
 import os
 import platform
-import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -46,6 +43,7 @@ from mdann.experiments import (  # noqa: F401  (re-exported: the runner's public
 from mdann.report import write_outputs
 from mdann.runs import CARRIED_FILE, INTEGRATOR_FILE, STATE_FILE, Layout, carried_entry, read_carried
 from mdann.rollout import Integrator
+from mdann.workers import run_tasks, worker_pool, worker_task
 
 
 # Seconds per training step at batch 200, measured (benchmarks/RESULTS.md); used only to order the
@@ -60,11 +58,6 @@ _STEP_SECONDS = {
     ("double-pendulum", "clnn"): 0.36,
     ("double-pendulum", "mdann"): 0.89,
 }
-# Seconds a worker spends tracing and lowering a task's programs (training step, floor, evaluation)
-# the first time it meets their kind, even when XLA's compiled code comes from the persistent cache:
-# at the smoke preset a first training takes 6-20 s, the next of its kind in that process 1-3 s
-# (benchmarks/RESULTS.md). Used to keep short tasks of one kind on one worker.
-_TRACE_SECONDS = 15.0
 _DATASET_SECONDS = 1e9  # a dataset's estimate: it goes before every training, which waits for it
 
 
@@ -82,7 +75,7 @@ class TrainingTask:
     batch: int
     seeds: int
     integrator: Integrator
-    tight_evaluation: bool = False
+    evaluations: tuple[str, ...] = ("spec",)  # names of metrics.EVALUATIONS
     floor: tuple[tuple[str, Any], ...] = ()  # the integrator's floor (its items), measured when the dataset was prepared
 
     @property
@@ -99,113 +92,11 @@ class TrainingTask:
         settings of one system differ only in the data, not in shapes)."""
         return (self.setting.system, self.model, self.integrator)
 
-    def submit(self, pool: concurrent.futures.Executor) -> concurrent.futures.Future:
-        return pool.submit(train_and_evaluate, self)
+    awaited = False
 
-
-def worker_cores(workers: int) -> tuple[int, ...]:
-    """The cores to pin worker processes to, one each in turn: all this process may use when there
-    are at least as many workers as cores, else none (a lone worker keeps XLA's threads on every core)."""
-    available = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-    return tuple(available) if len(available) > 1 and workers >= len(available) else ()
-
-
-def _worker_start(started_workers: Any, cores: tuple[int, ...]) -> None:
-    """Configure JAX in a worker process; pinned to one core when ``cores`` are given, so that XLA
-    sizes its thread pool to that core and the concurrent trainings do not contend for both
-    (two MDANN trainings on 2 cores: 0.39 s per step each pinned, 0.43–0.45 s not)."""
-    from mdann import runtime
-
-    if cores:
-        with started_workers.get_lock():
-            index = started_workers.value
-            started_workers.value += 1
-        os.sched_setaffinity(0, {cores[index % len(cores)]})
-    runtime.configure()
-    signal.signal(signal.SIGTERM, _stop_worker)
-    signal.signal(signal.SIGINT, _stop_worker)
-
-
-_worker_state = {"task_running": False, "stopping": False}
-
-
-def _stop_worker(signum, frame) -> None:
-    """SIGTERM / SIGINT in a worker: interrupt the running task (a training checkpoints and stops,
-    then the worker leaves: see :func:`_worker_task`), and leave at once when idle (nothing to save)."""
-    _worker_state["stopping"] = True
-    if _worker_state["task_running"]:
-        raise KeyboardInterrupt
-    os._exit(130)
-
-
-def _worker_task(function: Callable[..., Any]) -> Callable[..., Any]:
-    """Mark ``function`` as a worker task for :func:`_stop_worker`."""
-
-    @functools.wraps(function)
-    def task(*args: Any) -> Any:
-        if _worker_state["stopping"]:
-            raise KeyboardInterrupt
-        _worker_state["task_running"] = True
-        try:
-            return function(*args)
-        finally:
-            _worker_state["task_running"] = False
-            if _worker_state["stopping"]:
-                # The parent is leaving the pool and waits for this process to end, not for a result:
-                # an interrupted worker that went back to the task queue would keep it waiting forever.
-                os._exit(130)
-
-    return task
-
-
-class WorkerPool(concurrent.futures.ProcessPoolExecutor):
-    """Worker processes that stop with their parent: when the block is left by an exception
-    (Ctrl-C, SIGTERM), queued tasks are cancelled and every worker gets SIGTERM, so running
-    trainings write their checkpoints and stop instead of the pool waiting for all of them.
-    Workers started inside the block get :data:`mdann.runtime.WORKER_ENVIRONMENT` (values the user
-    has set win); the parent's environment is restored when the block is left."""
-
-    def __enter__(self):
-        from mdann import runtime
-
-        self._saved_environment = {name: os.environ.get(name) for name in runtime.WORKER_ENVIRONMENT}
-        for name, value in runtime.WORKER_ENVIRONMENT.items():
-            os.environ.setdefault(name, value)
-        return super().__enter__()
-
-    def __exit__(self, kind, value, traceback):
-        try:
-            return self._leave(kind, value, traceback)
-        finally:
-            for name, saved in getattr(self, "_saved_environment", {}).items():
-                if saved is None:
-                    os.environ.pop(name, None)
-                else:
-                    os.environ[name] = saved
-
-    def _leave(self, kind, value, traceback):
-        if kind is None:
-            return super().__exit__(kind, value, traceback)
-        workers = list((getattr(self, "_processes", None) or {}).values())  # no public list; shutdown clears it
-        self.shutdown(wait=False, cancel_futures=True)
-        for worker in workers:
-            if worker.is_alive():
-                worker.terminate()
-        for worker in workers:
-            worker.join(timeout=120)  # a training writes its checkpoint first
-        for worker in workers:
-            if worker.is_alive():
-                worker.kill()  # never left waiting: a worker that did not stop in time is ended
-                worker.join()
-        return False
-
-
-def worker_pool(workers: int) -> WorkerPool:
-    """``workers`` spawned processes (JAX is not fork-safe) with JAX configured, each pinned to its
-    own core when there is one per worker (:func:`worker_cores`)."""
-    context = multiprocessing.get_context("spawn")
-    pinning = (context.Value("i", 0), worker_cores(workers))
-    return WorkerPool(workers, mp_context=context, initializer=_worker_start, initargs=pinning)
+    @property
+    def work(self) -> tuple[Callable[..., Any], tuple]:
+        return train_and_evaluate, (self,)
 
 
 def _dataset_config(preset: Preset):
@@ -236,26 +127,28 @@ class PrepareTask:
     def program_kind(self) -> tuple[str, str]:
         return ("dataset", self.setting.system)
 
-    def submit(self, pool: concurrent.futures.Executor) -> concurrent.futures.Future:
-        return pool.submit(prepare_setting, self.setting, self.preset, self.directory, self.batch)
+    awaited = True  # the setting's trainings are added when it is done
+
+    @property
+    def work(self) -> tuple[Callable[..., Any], tuple]:
+        return prepare_setting, (self.setting, self.preset, self.directory, self.batch)
 
 
-@_worker_task
+@worker_task
 def prepare_setting(setting: Setting, preset: Preset, directory: str, batch: int) -> dict[str, Any]:
     """Generate (or reuse) the dataset of ``setting``, score the exact dynamics on it as a model is
     scored (the evaluation floor, for the report), and choose its training integrator once, by the
     integrator floor (the same for every model). All three are stored in the dataset's directory."""
     from mdann.data import ensure_dataset
-    from mdann.metrics import FLOOR_DIRECTORY, TIGHT_EVALUATION_INTEGRATOR, evaluation_floor
+    from mdann.metrics import EVALUATIONS, FLOOR_DIRECTORY, evaluation_floor
     from mdann.systems import make_system
     from mdann.train import AUTO_CANDIDATES, TrainConfig, choose_integrator, loss_scales, make_windows
 
     started = time.perf_counter()
     system = make_system(setting.system, dict(setting.parameters))
     dataset, reused = ensure_dataset(system, _dataset_config(preset), directory)
-    evaluation_floor(dataset, Path(directory) / FLOOR_DIRECTORY)
-    if preset.tight_evaluation:
-        evaluation_floor(dataset, Path(directory) / FLOOR_DIRECTORY, integrator=TIGHT_EVALUATION_INTEGRATOR)
+    for name in preset.evaluations:
+        evaluation_floor(dataset, Path(directory) / FLOOR_DIRECTORY, integrator=EVALUATIONS[name].integrator)
     record_path = Path(directory) / INTEGRATOR_FILE
     config = TrainConfig(model="clnn", batch=batch)
     candidates = [candidate.describe() for candidate in AUTO_CANDIDATES]
@@ -308,25 +201,25 @@ def training_config(task: TrainingTask):
     )
 
 
-@_worker_task
+@worker_task
 def train_and_evaluate(task: TrainingTask) -> dict[str, Any]:
     """Train ``task.model`` (resuming a checkpoint, skipping a finished run), then evaluate it
-    (with SPEC's solver, and the tight one when the task asks) unless the metrics on disk already
+    (with each of ``task.evaluations``) unless the metrics on disk already
     score this checkpoint. A run whose checkpoint is missing but whose metrics score the full
     training (a fresh clone: checkpoints are not committed) counts as finished."""
     from mdann.data import load_dataset
-    from mdann.metrics import EVALUATION_INTEGRATOR, TIGHT_EVALUATION_INTEGRATOR, evaluate_run, is_current, output_files
+    from mdann.metrics import EVALUATIONS, Evaluation, evaluate_run
     from mdann.train import train
 
     run = Path(task.run)
     dataset = load_dataset(task.data)
-    integrators = (EVALUATION_INTEGRATOR, TIGHT_EVALUATION_INTEGRATOR) if task.tight_evaluation else (EVALUATION_INTEGRATOR,)
+    evaluations = [EVALUATIONS[name] for name in task.evaluations]
 
-    def scored(integrator: Integrator) -> bool:
-        return is_current(_io.read_json_or_none(run / output_files(integrator)[0]), dataset, task.steps, integrator)
+    def scored(evaluation: Evaluation) -> bool:
+        return evaluation.is_current(_io.read_json_or_none(run / evaluation.metrics_file), dataset, task.steps)
 
     step = _checkpoint_step(run)
-    if step is None and all(scored(integrator) for integrator in integrators):
+    if step is None and all(scored(evaluation) for evaluation in evaluations):
         # A finished run whose checkpoint is gone (checkpoints are not kept under git): its metrics
         # score all task.steps on this dataset, so there is nothing to train or evaluate again.
         return {"label": task.label, "evaluated": False, "trained": False}
@@ -341,9 +234,9 @@ def train_and_evaluate(task: TrainingTask) -> dict[str, Any]:
     finally:
         log.close()
     evaluated = False
-    for integrator in integrators:
-        if trained or not scored(integrator):
-            evaluate_run(run, dataset, integrator=integrator)
+    for evaluation in evaluations:
+        if trained or not scored(evaluation):
+            evaluate_run(run, dataset, integrator=evaluation.integrator)
             evaluated = True
     return {"label": task.label, "evaluated": evaluated, "trained": trained}
 
@@ -376,11 +269,14 @@ class MastTask:
     def program_kind(self) -> tuple[str, str]:
         return ("mast", self.control)
 
-    def submit(self, pool: concurrent.futures.Executor) -> concurrent.futures.Future:
-        return pool.submit(run_mast_task, self)
+    awaited = False
+
+    @property
+    def work(self) -> tuple[Callable[..., Any], tuple]:
+        return run_mast_task, (self,)
 
 
-@_worker_task
+@worker_task
 def run_mast_task(task: MastTask) -> dict[str, Any]:
     """Deploy the mast with the exact or a learned control; write its summary and figure (skipped
     when the summary of the same configuration is on disk)."""
@@ -468,42 +364,8 @@ def _record_outcome(future: concurrent.futures.Future, label: str, failures: lis
 Task = PrepareTask | TrainingTask | MastTask
 
 
-class TaskQueue:
-    """The tasks not yet started, handed out one at a time to numbered worker slots: a free slot
-    takes the longest remaining task (longest processing time first; datasets before all others),
-    counting :data:`_TRACE_SECONDS` against a kind that another slot has already traced
-    and this one has not (and leaving such a dataset to that slot while it has anything else).
-    Short tasks of one kind thus stay on one worker; long ones still run side by side."""
-
-    def __init__(self, tasks: Sequence[Task], slots: int):
-        self.remaining: list[Task] = []
-        self.kinds_of_slot: list[set] = [set() for _ in range(slots)]
-        self.add(tasks)
-
-    def add(self, tasks: Sequence[Task]) -> None:
-        self.remaining = sorted([*self.remaining, *tasks], key=lambda task: -task.estimated_seconds)
-
-    def take(self, slot: int) -> Task | None:
-        """The next task for ``slot`` (None when all have been handed out)."""
-        if not self.remaining:
-            return None
-        own = self.kinds_of_slot[slot]
-        others = set().union(*(kinds for index, kinds in enumerate(self.kinds_of_slot) if index != slot))
-
-        def priority(task: Task) -> float:
-            if task.program_kind not in others or task.program_kind in own:
-                return task.estimated_seconds
-            # a dataset another worker is making the same kind of: anything else first
-            return 0.0 if isinstance(task, PrepareTask) else task.estimated_seconds - _TRACE_SECONDS
-
-        task = max(self.remaining, key=priority)  # the first of equals: the list is longest first
-        self.remaining.remove(task)
-        own.add(task.program_kind)
-        return task
-
-
 def _run_tasks(
-    pool: concurrent.futures.Executor,
+    executor: Any,
     tasks: Sequence[PrepareTask | MastTask],
     trainings_of: Callable[[Setting, dict[str, Any]], list[TrainingTask]],
     workers: int,
@@ -511,48 +373,38 @@ def _run_tasks(
     show_bar: bool,
 ) -> tuple[dict[Setting, dict[str, Any]], list[str]]:
     """Run the datasets and mast deployments in ``tasks`` and each setting's trainings as soon as its
-    dataset is ready (``trainings_of``), at most one task per worker at a time so that a freed worker
-    takes the next (:class:`TaskQueue`), showing the trainings' progress. Returns the prepared
+    dataset is ready (``trainings_of``) on ``executor`` with ``workers`` slots
+    (:func:`mdann.workers.run_tasks`), showing the trainings' progress. Returns the prepared
     settings' records and the failure messages; a dataset that cannot be made stops everything."""
     from tqdm import tqdm
 
-    queue = TaskQueue(tasks, workers)
-    running: dict[concurrent.futures.Future, tuple[Task, int]] = {}
     prepared: dict[Setting, dict[str, Any]] = {}
     trainings: list[TrainingTask] = []
     initial: dict[TrainingTask, int] = {}
     finished: set[TrainingTask] = set()
     failures: list[str] = []
 
-    def fill_free_slots() -> None:
-        busy = {slot for _, slot in running.values()}
-        for slot in range(workers):
-            if slot not in busy and (task := queue.take(slot)) is not None:
-                running[task.submit(pool)] = (task, slot)
+    def on_finish(task: Task, future: concurrent.futures.Future) -> list[TrainingTask]:
+        if isinstance(task, PrepareTask):
+            record = prepared[task.setting] = future.result()
+            say(
+                f"  {task.setting.key}: {'reused' if record['dataset_reused'] else 'generated'}, training integrator "
+                f"{record['floor']['integrator']} (floor: mean {record['floor']['mean']:.1e}, max {record['floor']['max']:.1e})"
+            )
+            new = trainings_of(task.setting, record)
+            trainings.extend(new)
+            initial.update({training: _progress_of(training) for training in new})
+            return new
+        if isinstance(task, TrainingTask):
+            finished.add(task)
+        _record_outcome(future, task.label, failures, say)
+        return []
 
     started = time.perf_counter()
     bar_format = "{desc} {percentage:3.0f}%|{bar}| {elapsed}{postfix}"
     with tqdm(total=1000, desc="reproduce", bar_format=bar_format, disable=not show_bar, file=sys.stderr) as bar:
-        fill_free_slots()
-        while running:
-            done, _ = concurrent.futures.wait(running, timeout=2.0, return_when=concurrent.futures.FIRST_COMPLETED)
-            for future in done:
-                task, _ = running.pop(future)
-                if isinstance(task, PrepareTask):
-                    record = prepared[task.setting] = future.result()
-                    say(
-                        f"  {task.setting.key}: {'reused' if record['dataset_reused'] else 'generated'}, training integrator "
-                        f"{record['floor']['integrator']} (floor: mean {record['floor']['mean']:.1e}, max {record['floor']['max']:.1e})"
-                    )
-                    new = trainings_of(task.setting, record)
-                    trainings += new
-                    initial.update({training: _progress_of(training) for training in new})
-                    queue.add(new)
-                    continue
-                if isinstance(task, TrainingTask):
-                    finished.add(task)
-                _record_outcome(future, task.label, failures, say)
-            fill_free_slots()
+
+        def show_progress() -> None:
             progress = {t: (t.steps if t in finished else _progress_of(t)) for t in trainings}
             total_cost = sum(t.estimated_seconds for t in trainings) or 1.0
             cost_done = sum(t.estimated_seconds * progress[t] / t.steps for t in trainings)
@@ -563,6 +415,8 @@ def _run_tasks(
             status = ", ".join(f"{t.label} {progress[t]}/{t.steps}" for t in active[:3]) or "starting"
             bar.n = int(1000 * cost_done / total_cost)
             bar.set_postfix_str(f"{status}; ETA {_format_seconds(eta) if eta is not None else '…'}", refresh=True)
+
+        run_tasks(executor, tasks, workers, on_finish, tick=show_progress)
     return prepared, failures
 
 
@@ -611,7 +465,7 @@ def _run_sitting(
                     batch=chosen.batch,
                     seeds=seeds,
                     integrator=Integrator(**record["integrator"]),
-                    tight_evaluation=chosen.tight_evaluation,
+                    evaluations=chosen.evaluations,
                     floor=tuple(record["floor"].items()),
                 )
                 for model in trained_models

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from mdann import _io
+from mdann.catalog import EXTRA_EVALUATIONS, PRIMARY_EVALUATION, evaluation_files
 from mdann.errors import MdannError
 
 
@@ -149,13 +150,13 @@ def carried_mark(entry: dict[str, Any]) -> str:
 
 def has_metrics(layout: Layout, setting: Setting, model: str) -> bool:
     """Whether the run of ``model`` on ``setting`` has been evaluated (its ``metrics.json`` is readable)."""
-    return _io.read_json_or_none(layout.run(setting, model) / "metrics.json") is not None
+    return _io.read_json_or_none(layout.run(setting, model) / evaluation_files(PRIMARY_EVALUATION)[0]) is not None
 
 
 def run_entry(layout: Layout, setting: Setting, model: str, carried: dict[str, Any] | None = None) -> dict[str, Any] | None:
     """The results entry of one run: from its metrics, else carried (None when it has neither)."""
     run = layout.run(setting, model)
-    metrics = _io.read_json_or_none(run / "metrics.json")
+    metrics = _io.read_json_or_none(run / evaluation_files(PRIMARY_EVALUATION)[0])
     if metrics is None:
         return None if carried is None else carried_entry(carried, setting, model)
     entry: dict[str, Any] = {key: metrics[key] for key in TABLE_KEYS + SCALAR_KEYS if key in metrics}
@@ -164,9 +165,7 @@ def run_entry(layout: Layout, setting: Setting, model: str, carried: dict[str, A
             entry[f"{key}_across_seeds"] = metrics[f"{key}_across_seeds"]
     if "mass_ratios" in metrics:
         entry["mass_ratios"] = metrics["mass_ratios"]
-    tight = tight_entry(run)
-    if tight:
-        entry["tight"] = tight
+    entry.update(extra_evaluation_entries(run))
     summary = _io.read_json_or_none(run / "run.json") or {}
     for key in ("final_loss", "seconds", "seconds_per_step", "integrator", "parameters"):
         if key in summary:
@@ -179,26 +178,27 @@ def run_entry(layout: Layout, setting: Setting, model: str, carried: dict[str, A
     return entry
 
 
-TIGHT_KEYS = ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s", "fallback_rollouts", "failed_rollouts", "integrator")
+EXTRA_EVALUATION_KEYS = ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s", "fallback_rollouts", "failed_rollouts", "integrator")
 
 
-def tight_entry(directory: Path) -> dict[str, Any] | None:
-    """The main errors of the evaluation with the tight solver, when ``directory`` has one."""
-    from mdann.metrics import TIGHT_METRICS_FILE
-
-    metrics = _io.read_json_or_none(directory / TIGHT_METRICS_FILE)
-    return None if metrics is None else {key: metrics[key] for key in TIGHT_KEYS if key in metrics}
+def extra_evaluation_entries(directory: Path) -> dict[str, dict[str, Any]]:
+    """The main errors of each evaluation beside SPEC's (:data:`mdann.catalog.EXTRA_EVALUATIONS`)
+    that ``directory`` holds, keyed by its name (``{"tight": {...}}``)."""
+    entries = {}
+    for name in EXTRA_EVALUATIONS:
+        metrics = _io.read_json_or_none(directory / evaluation_files(name)[0])
+        if metrics is not None:
+            entries[name] = {key: metrics[key] for key in EXTRA_EVALUATION_KEYS if key in metrics}
+    return entries
 
 
 def floor_entry(layout: Layout, setting: Setting) -> dict[str, Any] | None:
     """The results entry of the exact dynamics scored like a model (None before it was computed)."""
-    metrics = _io.read_json_or_none(layout.floor(setting) / "metrics.json")
+    metrics = _io.read_json_or_none(layout.floor(setting) / evaluation_files(PRIMARY_EVALUATION)[0])
     if metrics is None:
         return None
     entry = {key: metrics[key] for key in TABLE_KEYS + SCALAR_KEYS if key in metrics}
-    tight = tight_entry(layout.floor(setting))
-    if tight:
-        entry["tight"] = tight
+    entry.update(extra_evaluation_entries(layout.floor(setting)))
     return entry
 
 
@@ -335,20 +335,20 @@ def mast_results(layout: Layout, reported: dict[int, dict[str, float]]) -> dict[
 
 
 def box_values(directory: Path) -> dict[str, list[float]]:
-    """Per-trajectory ``mse_e`` and ``mse_q`` of an evaluation directory, and ``mse_e_tight`` when it
-    was also evaluated with the tight solver (Figure 7's panels)."""
-    from mdann.metrics import METRICS_FILE, TIGHT_METRICS_FILE
-
-    values = dict((_io.read_json_or_none(directory / METRICS_FILE) or {}).get("per_trajectory", {}))
-    tight = (_io.read_json_or_none(directory / TIGHT_METRICS_FILE) or {}).get("per_trajectory", {})
-    if "mse_e" in tight:
-        values["mse_e_tight"] = tight["mse_e"]
+    """Per-trajectory ``mse_e`` and ``mse_q`` of an evaluation directory, and ``mse_e_NAME`` of each
+    other evaluation it holds (``mse_e_tight``: Figure 7's panels)."""
+    values = dict((_io.read_json_or_none(directory / evaluation_files(PRIMARY_EVALUATION)[0]) or {}).get("per_trajectory", {}))
+    for name in EXTRA_EVALUATIONS:
+        other = (_io.read_json_or_none(directory / evaluation_files(name)[0]) or {}).get("per_trajectory", {})
+        if "mse_e" in other:
+            values[f"mse_e_{name}"] = other["mse_e"]
     return values
 
 
 def carried_means(entry: dict[str, Any]) -> dict[str, dict[str, float]]:
     """The box-plot data of a carried cell: its means only (its per-trajectory values were not kept)."""
     means = {key: entry[key]["mean"] for key in ("mse_e", "mse_q") if key in entry}
-    if "mse_e" in entry.get("tight", {}):
-        means["mse_e_tight"] = entry["tight"]["mse_e"]["mean"]
+    for name in EXTRA_EVALUATIONS:
+        if "mse_e" in entry.get(name, {}):
+            means[f"mse_e_{name}"] = entry[name]["mse_e"]["mean"]
     return {"means": means}
