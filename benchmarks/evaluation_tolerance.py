@@ -22,7 +22,7 @@ from mdann import _io, runtime
 from mdann.data import load_dataset
 from mdann.metrics import EVALUATION_INTEGRATOR, FLOOR_DIRECTORY, METRICS_FILE, evaluate
 from mdann.models import true_dynamics
-from mdann.rollout import Integrator
+from mdann.rollout import Dopri5
 from mdann.train import load_run
 
 KEYS = ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s")
@@ -43,7 +43,7 @@ def main() -> None:
     args = parser.parse_args()
     runtime.configure()
     dataset = load_dataset(args.out / "data" / args.setting)
-    tight = Integrator("dopri5", rtol=args.rtol, atol=args.atol, max_steps=1_000_000)
+    tight = Dopri5(rtol=args.rtol, atol=args.atol, max_steps=1_000_000)
     print(f"{args.setting}: means over {dataset.test.q.shape[0]} test trajectories of {dataset.test.t[-1]:g} s; "
           "the SPEC rows are read from the reproduction's files, the others computed now\n")
     print("| model | evaluation solver | MSE_q (m²) | MSE_E (J²) | MSE_q first 5 s | MSE_E first 5 s | fallbacks / failed | seconds |")

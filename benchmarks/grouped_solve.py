@@ -86,7 +86,7 @@ def main() -> None:
     if args.run:
         model, header = load_run(args.run, dataset)
         config = TrainConfig(**header["config"])
-        recorded = Integrator(**header["integrator"])
+        recorded = Integrator.from_json(header["integrator"])
         if recorded.method != "dopri5":
             parser.error(f"{args.run} was trained with {recorded.describe()}, not dopri5")
         params, static = eqx.partition(model, trainable_mask(model))

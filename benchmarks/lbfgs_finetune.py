@@ -63,7 +63,7 @@ def main() -> None:
     windows = make_windows(train.q[: args.trajectories], train.v[: args.trajectories], train.t, args.window)
     scale_q, scale_v = (jnp.asarray(s) for s in loss_scales(train.q, train.v, "std"))  # the training run's scales
     q, v, times = jnp.asarray(windows.q), jnp.asarray(windows.v), jnp.asarray(windows.times)
-    integrator = Integrator(**header["integrator"])
+    integrator = Integrator.from_json(header["integrator"])
     params, static = eqx.partition(model, trainable_mask(model))
 
     def loss(p):

@@ -37,14 +37,14 @@ from mdann.data import Dataset, load_dataset
 from mdann.metrics import evaluate
 from mdann.models import ConstrainedLagrangian, true_dynamics
 from mdann.models.base import cast_floating
-from mdann.rollout import Integrator
+from mdann.rollout import RK4
 from mdann.systems import CoupledPendulum
 from mdann.train import _compiled_window_losses, load_run, loss_scales, make_windows
 
 RELATIVE_RATIOS = (1.0, 1.001, 1.003, 1.01, 1.03, 1.1, 1.25, 1.5, 2.0, 5.8)
 WINDOWS = (5, 25, 100, 500)
 PAPER_TARGETS = {"paper CLNN": 2.49, "paper MDANN": 2.59e-2}
-TRAINING_INTEGRATOR = Integrator("rk4", substeps=1)
+TRAINING_INTEGRATOR = RK4(1)
 
 
 def mean_window_loss(model, dataset: Dataset, window: int, *, samples_per_chunk: int = 50_000) -> float:

@@ -110,7 +110,7 @@ def main() -> None:
     from mdann import data, systems
     from mdann.metrics import evaluate
     from mdann.models import trainable_mask
-    from mdann.rollout import Integrator
+    from mdann.rollout import RK4
     from mdann.train import Guard, TrainConfig, batch_indices, build_model, build_optimizer, loss_scales, make_step, make_windows
 
     torch.set_num_threads(args.threads)
@@ -125,7 +125,7 @@ def main() -> None:
     # mdann
     params, static = eqx.partition(model, trainable_mask(model))
     optimizer = build_optimizer(config)
-    step = make_step(optimizer, Integrator("rk4", 1))
+    step = make_step(optimizer, RK4(1))
     times = jnp.asarray(windows.times, jnp.float32)
     scale_q, scale_v = jnp.asarray(scales[0], jnp.float32), jnp.asarray(scales[1], jnp.float32)
     batches = [batch_indices(0, k, windows.count, config.batch) for k in range(args.repeats + 3)]

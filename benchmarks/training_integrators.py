@@ -51,7 +51,7 @@ def main() -> None:
     jax.config.update("jax_enable_x64", True)
     from mdann import data
     from mdann.models import trainable_mask
-    from mdann.rollout import Integrator
+    from mdann.rollout import make_integrator
     from mdann.train import (
         PER_WINDOW_DEFAULT, Guard, TrainConfig, batch_indices, build_optimizer, group_levels,
         init_optimizer_state, integrator_floor, load_run, loss_scales, make_step, make_windows, order_by_difficulty,
@@ -70,7 +70,7 @@ def main() -> None:
             candidates[f"rk4 per window, {parts[1]} groups"] = dataclasses.replace(PER_WINDOW_DEFAULT, groups=int(parts[1]))
         elif len(parts) == 3:
             rtol = float(parts[1])
-            candidates[f"{parts[0]} rtol {rtol:g}, {parts[2]} groups"] = Integrator(parts[0], rtol=rtol, atol=rtol / 100, groups=int(parts[2]))
+            candidates[f"{parts[0]} rtol {rtol:g}, {parts[2]} groups"] = make_integrator(parts[0], rtol=rtol, atol=rtol / 100, groups=int(parts[2]))
         else:
             parser.error(f"malformed candidate {spec!r}; write METHOD/RTOL/GROUPS or rk4-per-window/GROUPS")
 

@@ -47,7 +47,7 @@ def main() -> None:
 
     dataset = data.load_dataset(args.data)
     model, header = load_run(args.run, dataset)
-    config, start, integrator = TrainConfig(**header["config"]), header["step"], Integrator(**header["integrator"])
+    config, start, integrator = TrainConfig(**header["config"]), header["step"], Integrator.from_json(header["integrator"])
     windows = make_windows(dataset.train.q, dataset.train.v, dataset.train.t, config.window)
     difficulty = window_difficulty(dataset, windows, integrator)
     model = cast_floating(model, jnp.float32)

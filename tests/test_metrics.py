@@ -97,11 +97,11 @@ def test_evaluation_floor_is_the_exact_dynamics_scored_and_kept(tiny_datasets, t
 
 
 def test_a_tighter_evaluation_solver_lowers_the_floor(tiny_datasets):
-    from mdann.rollout import Integrator
+    from mdann.rollout import Dopri5
 
     _, dataset = tiny_datasets["double"]
     default, _ = evaluate(true_dynamics(dataset.system), dataset)
-    tight, _ = evaluate(true_dynamics(dataset.system), dataset, integrator=Integrator("dopri5", rtol=1e-10, atol=1e-12, max_steps=100_000))
+    tight, _ = evaluate(true_dynamics(dataset.system), dataset, integrator=Dopri5(rtol=1e-10, atol=1e-12, max_steps=100_000))
     assert tight["integrator"] == "dopri5 rtol 1e-10 atol 1e-12" != default["integrator"]
     assert tight["mse_q"]["mean"] < 1e-3 * default["mse_q"]["mean"]
 

@@ -10,7 +10,7 @@ import pytest
 import mdann
 from mdann import models
 from mdann.models import FixedMass, make_model, parameter_count, trainable_mask
-from mdann.rollout import Integrator, rollout_batch
+from mdann.rollout import Dopri5, rollout_batch
 from mdann.systems import CoupledPendulum, DoublePendulum
 
 NORMALIZATION = (np.zeros(3), 1.0)
@@ -24,7 +24,7 @@ def test_true_mass_and_potential_plugged_in_reproduce_ground_truth(name, system)
     model = eqx.tree_at(lambda m: (m.mass, m.potential), model, (FixedMass(system.mass), system.potential))
     q0, v0 = system.sample_initial_states(jax.random.PRNGKey(4), 3)
     ts = jnp.linspace(0.0, 1.0, 101)
-    q, v, ok = rollout_batch(model, q0, v0, ts, Integrator("dopri5", rtol=1e-10, atol=1e-12, max_steps=100_000))
+    q, v, ok = rollout_batch(model, q0, v0, ts, Dopri5(rtol=1e-10, atol=1e-12, max_steps=100_000))
     truth = mdann.simulate(system, q0, v0, ts)
     assert bool(jnp.all(ok))
     assert float(jnp.abs(q - truth.q).max()) <= 1e-7 and float(jnp.abs(v - truth.v).max()) <= 1e-6

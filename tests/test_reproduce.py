@@ -19,7 +19,7 @@ from mdann.reproduce import (
     EXPERIMENTS, MODEL_ORDER, PrepareTask, TrainingTask, prepare_setting, preset, reproduce, training_config,
 )
 from mdann.workers import TaskQueue
-from mdann.rollout import Integrator
+from mdann.rollout import Dopri5, Integrator, RK4
 from mdann.report import _code_revisions, pending
 from mdann.runs import Layout, median_step_seconds, training_wall_time
 from mdann.checkpoint import CHECKPOINT, read_checkpoint_header
@@ -157,7 +157,7 @@ def test_unfinished_training_is_resumed_from_its_checkpoint(tmp_path):
     data = tmp_path / "data" / setting.key
     record = prepare_setting(setting, chosen, str(data), chosen.batch)
     task = TrainingTask(setting, "node", str(data), str(tmp_path / "runs" / setting.key / "node"), chosen.steps, chosen.batch, 1,
-                        Integrator(**record["integrator"]))
+                        Integrator.from_json(record["integrator"]))
     from mdann.data import load_dataset
     from mdann.train import train
 
@@ -250,7 +250,7 @@ def test_median_step_time_ignores_a_pause(tmp_path):
 
 def _sweep_tasks(preset_name: str) -> list[TrainingTask]:
     chosen = preset(preset_name)
-    integrator = Integrator("dopri5", rtol=1e-4, atol=1e-6, groups=5)
+    integrator = Dopri5(rtol=1e-4, atol=1e-6, groups=5)
     return [
         TrainingTask(setting, model, "", "", chosen.steps, chosen.batch, 1, integrator)
         for setting in EXPERIMENTS["stiffness"].settings
@@ -274,7 +274,7 @@ def test_datasets_go_first_but_not_to_a_second_worker_of_their_kind():
     queue = TaskQueue([PrepareTask(setting, chosen, "", chosen.batch) for setting in settings], slots=2)
     coupled, first_double = queue.take(0), queue.take(1)
     assert (coupled.setting.system, first_double.setting.system) == ("coupled-pendulum", "double-pendulum")
-    queue.add([TrainingTask(coupled.setting, "mdann", "", "", chosen.steps, chosen.batch, 1, Integrator("rk4", 1))])
+    queue.add([TrainingTask(coupled.setting, "mdann", "", "", chosen.steps, chosen.batch, 1, RK4(1))])
     assert isinstance(queue.take(0), TrainingTask)  # the double pendulum's datasets stay with slot 1
     assert all(isinstance(queue.take(1), PrepareTask) for _ in range(3))
 

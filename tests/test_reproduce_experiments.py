@@ -10,7 +10,6 @@ import os
 
 import pytest
 
-from mdann import reproduce as reproduce_module
 from mdann import workers
 from mdann.experiments import EXPERIMENTS
 from mdann.reproduce import reproduce

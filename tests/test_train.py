@@ -13,7 +13,7 @@ import mdann
 from mdann import models
 from mdann.models import true_dynamics
 from mdann import rollout
-from mdann.rollout import Integrator, rollout_batch
+from mdann.rollout import Dopri5, PerWindowRK4, RK4, rollout_batch
 from mdann.train import (
     Guard,
     TrainConfig,
@@ -49,15 +49,15 @@ def test_integrator_floor_ranks_integrators(tiny_datasets):
     _, coupled = tiny_datasets["coupled"]
     windows = make_windows(coupled.train.q, coupled.train.v, coupled.train.t, 5)
     scales = loss_scales(coupled.train.q, coupled.train.v, "std")
-    assert integrator_floor(coupled, windows, Integrator("rk4", 1), scales)["max"] < 1e-12
+    assert integrator_floor(coupled, windows, RK4(1), scales)["max"] < 1e-12
     _, double = tiny_datasets["double"]
     windows = make_windows(double.train.q, double.train.v, double.train.t, 5)
     scales = loss_scales(double.train.q, double.train.v, "std")
-    coarse = integrator_floor(double, windows, Integrator("rk4", 1), scales)["mean"]
-    fine = integrator_floor(double, windows, Integrator("rk4", 4), scales)["mean"]
+    coarse = integrator_floor(double, windows, RK4(1), scales)["mean"]
+    fine = integrator_floor(double, windows, RK4(4), scales)["mean"]
     assert fine < coarse / 100  # RK4's error falls as h⁴: four substeps cut it by ≈ 4⁴
-    loose = integrator_floor(double, windows, Integrator("dopri5", rtol=1e-3, atol=1e-5), scales)["mean"]
-    tight = integrator_floor(double, windows, Integrator("dopri5", rtol=1e-6, atol=1e-8), scales)["mean"]
+    loose = integrator_floor(double, windows, Dopri5(rtol=1e-3, atol=1e-5), scales)["mean"]
+    tight = integrator_floor(double, windows, Dopri5(rtol=1e-6, atol=1e-8), scales)["mean"]
     assert tight < loose / 100  # dopri5's local error control: 1000× tighter tolerances, ≳ 1000^(5/4)× lower floor
 
 
@@ -75,16 +75,16 @@ def test_dopri5_tolerances_are_the_configured_ones(tiny_datasets):
 def test_a_batch_solved_in_groups_is_each_group_solved_alone(tiny_datasets):
     _, double = tiny_datasets["double"]
     windows = make_windows(double.train.q, double.train.v, double.train.t, 5)
-    grouped = Integrator("dopri5", rtol=1e-4, atol=1e-6, groups=5)
+    grouped = Dopri5(rtol=1e-4, atol=1e-6, groups=5)
     assert windows.count == 16 and grouped.group_count(16) == 4 and grouped.group_count(7) == 1
-    assert Integrator("rk4", 2, groups=5).group_count(16) == 1  # fixed steps: nothing to gain
+    assert RK4(2).group_count(16) == 1  # fixed steps: nothing to gain
     difficulty = window_difficulty(double, windows, grouped)
     index = order_by_difficulty(np.arange(windows.count), difficulty)
     assert list(difficulty[index]) == sorted(difficulty) and difficulty.max() > difficulty.min()
     model, times = true_dynamics(double.system), jnp.asarray(windows.times)
     q0, v0 = jnp.asarray(windows.q[index, 0]), jnp.asarray(windows.v[index, 0])
     q, v, ok = rollout_batch(model, q0, v0, times, grouped)
-    alone = Integrator("dopri5", rtol=1e-4, atol=1e-6)
+    alone = Dopri5(rtol=1e-4, atol=1e-6)
     for rows in np.split(np.arange(16), 4):
         q_alone, v_alone, _ = rollout_batch(model, q0[rows], v0[rows], times, alone)
         np.testing.assert_allclose(q[rows], q_alone, rtol=1e-12, atol=1e-14)
@@ -100,9 +100,9 @@ def test_fixed_step_scan_takes_the_steps_of_diffrax_own_loop(tiny_datasets, monk
     windows = make_windows(double.train.q, double.train.v, double.train.t, 5)
     model, times = true_dynamics(double.system), jnp.asarray(windows.times)
     q0, v0 = jnp.asarray(windows.q[:, 0]), jnp.asarray(windows.v[:, 0])
-    scanned = rollout_batch(model, q0, v0, times, Integrator("rk4", 4))
+    scanned = rollout_batch(model, q0, v0, times, RK4(4))
     monkeypatch.setattr(rollout, "SCAN_LIMIT", 0)
-    looped = rollout_batch(model, q0, v0, times, Integrator("rk4", 4))
+    looped = rollout_batch(model, q0, v0, times, RK4(4))
     for a, b in zip(scanned[:2], looped[:2]):
         np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-13)
     assert bool(jnp.all(scanned[2]))
@@ -112,10 +112,10 @@ def test_a_per_window_schedule_gives_each_window_the_substeps_it_needs(tiny_data
     _, double = tiny_datasets["double"]
     windows = make_windows(double.train.q, double.train.v, double.train.t, 5)
     scales = loss_scales(double.train.q, double.train.v, "std")
-    schedule = Integrator("rk4", 32, window_tolerance=1e-9, groups=4)
+    schedule = PerWindowRK4(32, 1e-9, groups=4)
     assert schedule.substep_choices == (1, 2, 4, 8, 16, 32) and schedule.group_count(16) == 4
     with pytest.raises(mdann.ConfigurationError, match="power of two"):
-        Integrator("rk4", 12, window_tolerance=1e-9)
+        PerWindowRK4(12, 1e-9)
     required = window_difficulty(double, windows, schedule)
     assert required.min() < required.max() < len(schedule.substep_choices) - 1  # some windows need more, none hits the cap
     model, times = true_dynamics(double.system), jnp.asarray(windows.times)
@@ -126,7 +126,7 @@ def test_a_per_window_schedule_gives_each_window_the_substeps_it_needs(tiny_data
     losses = np.asarray(window_losses(model, *args, levels=jnp.asarray(levels)))
     assert losses.max() <= 1e-9  # every window meets the tolerance with its group's substeps
     for level, rows in zip(levels, np.split(np.arange(16), 4)):  # each group is the plain RK4 solve of its count
-        plain = Integrator("rk4", schedule.substep_choices[level])
+        plain = RK4(schedule.substep_choices[level])
         alone = window_losses(model, args[0][rows], args[1][rows], times, plain, *map(jnp.asarray, scales))
         np.testing.assert_allclose(losses[rows], alone, rtol=1e-10, atol=1e-20)
     floor = integrator_floor(double, windows, schedule, scales)
@@ -143,12 +143,12 @@ def test_a_per_window_training_step_is_the_mean_of_its_groups(tiny_datasets):
     model = build_model(config, double)
     params, static = eqx.partition(model, models.trainable_mask(model))
     optimizer = build_optimizer(config)
-    schedule = Integrator("rk4", 4, window_tolerance=1e-9, groups=4)
+    schedule = PerWindowRK4(4, 1e-9, groups=4)
     q, v, times = jnp.asarray(windows.q), jnp.asarray(windows.v), jnp.asarray(windows.times)
     guard = Guard.fresh(1, jnp.float64)
     grouped = make_step(optimizer, schedule)(params, static, optimizer.init(params), guard, jnp.asarray(0), q, v, times, *scales,
                                             jnp.asarray([2, 2, 2, 2], jnp.int32))
-    plain = make_step(optimizer, Integrator("rk4", 4))(params, static, optimizer.init(params), guard, jnp.asarray(0), q, v, times, *scales)
+    plain = make_step(optimizer, RK4(4))(params, static, optimizer.init(params), guard, jnp.asarray(0), q, v, times, *scales)
     np.testing.assert_allclose(grouped[3], plain[3], rtol=1e-12)  # the loss
     np.testing.assert_allclose(grouped[4], plain[4], rtol=1e-10)  # the gradient norm
     for a, b in zip(jax.tree_util.tree_leaves(grouped[0]), jax.tree_util.tree_leaves(plain[0])):
@@ -161,7 +161,7 @@ def test_a_two_part_step_equals_the_one_part_step_on_any_number_of_cores(tiny_da
     _, double = tiny_datasets["double"]
     windows = make_windows(double.train.q, double.train.v, double.train.t, 5)
     scales = [jnp.asarray(x) for x in loss_scales(double.train.q, double.train.v, "std")]
-    grouped = Integrator("dopri5", rtol=1e-4, atol=1e-6, groups=4)
+    grouped = Dopri5(rtol=1e-4, atol=1e-6, groups=4)
     difficulty = window_difficulty(double, windows, grouped)
     index = order_by_difficulty(np.arange(windows.count), difficulty)
     config = TrainConfig(model="mdann", options={"width": 8}, steps=10, batch=16, dtype="float64")
@@ -188,7 +188,7 @@ def mean_window_loss(model, dataset, config):
     windows = make_windows(dataset.train.q, dataset.train.v, dataset.train.t, config.window)
     scales = loss_scales(dataset.train.q, dataset.train.v, config.loss_scale)
     losses = window_losses(model, jnp.asarray(windows.q, jnp.float32), jnp.asarray(windows.v, jnp.float32),
-                           jnp.asarray(windows.times, jnp.float32), Integrator("rk4", 1),
+                           jnp.asarray(windows.times, jnp.float32), RK4(1),
                            jnp.asarray(scales[0], jnp.float32), jnp.asarray(scales[1], jnp.float32))
     return float(jnp.mean(losses))
 
@@ -437,3 +437,25 @@ def test_a_mass_learning_rate_factor_moves_only_the_masses_faster(tiny_datasets,
     np.testing.assert_allclose(np.abs(moved(plain)), 1e-3, rtol=1e-2)
     for a, b in zip(_arrays(plain.potential), _arrays(fast.potential)):
         np.testing.assert_array_equal(a, b)
+
+
+def test_every_integrator_goes_to_json_and_back_and_old_records_still_load():
+    """Each kind of the hierarchy round-trips through JSON exactly (equal, same kind, same
+    description), and the flat records that earlier checkpoints and integrator.json files hold
+    (every field of every kind) read back as the kind they describe."""
+    import json
+
+    from mdann.rollout import INTEGRATORS, Bosh3, Dopri8, Integrator, Tsit5
+
+    kinds = [RK4(4), PerWindowRK4(16, 1e-8, groups=5), Dopri5(rtol=1e-4, atol=1e-6, groups=5),
+             Tsit5(rtol=1e-5), Bosh3(max_steps=99), Dopri8(atol=1e-12)]
+    assert {type(kind) for kind in kinds} == set(INTEGRATORS.values())
+    for integrator in kinds:
+        back = Integrator.from_json(json.loads(json.dumps(integrator.to_json())))
+        assert back == integrator and type(back) is type(integrator) and back.describe() == integrator.describe()
+    old = {"substeps": 1, "rtol": 1e-6, "atol": 1e-9, "max_steps": 16384, "groups": 1, "window_tolerance": None}
+    assert Integrator.from_json({**old, "method": "rk4", "substeps": 2}) == RK4(2)
+    assert Integrator.from_json({**old, "method": "dopri5", "rtol": 1e-4, "atol": 1e-6, "groups": 5}) == Dopri5(rtol=1e-4, atol=1e-6, groups=5)
+    assert Integrator.from_json({**old, "method": "rk4", "substeps": 32, "window_tolerance": 1e-7, "groups": 5}) == PerWindowRK4(32, 1e-7, groups=5)
+    with pytest.raises(mdann.ConfigurationError, match="unknown integrator 'euler'"):
+        Integrator.from_json({"method": "euler"})

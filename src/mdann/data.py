@@ -10,12 +10,10 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
-import functools
 import hashlib
 import json
 import math
 import platform
-import subprocess
 import time
 import zipfile
 from collections.abc import Callable
@@ -29,6 +27,7 @@ import numpy as np
 
 from mdann import _io
 from mdann._memory import require_memory
+from mdann.provenance import versions
 from mdann.errors import ConfigurationError, DatasetError, SimulationError
 from mdann.mechanics import choose_kkt_solver, kinetic_energy, velocity_constraint
 from mdann.simulate import PAPER_ATOL, PAPER_RTOL, SOLVERS, require_float64, simulate
@@ -237,41 +236,6 @@ def summarize(system: AbstractBenchmarkSystem, split: Trajectories) -> dict[str,
     }
 
 
-@functools.cache
-def source_revision() -> str | None:
-    """The git commit mdann's own source was loaded from (12 hex digits, ``+modified`` when its files
-    differ from that commit), or None when it is not a git checkout (an installed wheel, a copy)."""
-    package = Path(__file__).resolve().parent
-
-    def git(*arguments: str) -> str:
-        return subprocess.run(["git", "-C", str(package), *arguments], capture_output=True, text=True, timeout=20, check=True).stdout
-
-    try:
-        commit = git("rev-parse", "--short=12", "HEAD").strip()
-        modified = git("status", "--porcelain", "--untracked-files=no", "--", ".").strip()
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return commit + ("+modified" if modified else "") if commit else None
-
-
-def _versions() -> dict[str, str | None]:
-    import diffrax
-    import equinox
-
-    from mdann._version import __version__
-
-    return {
-        "mdann": __version__,
-        "mdann_commit": source_revision(),
-        "jax": jax.__version__,
-        "jaxlib": jax.lib.__version__ if hasattr(jax.lib, "__version__") else jax.__version__,
-        "equinox": equinox.__version__,
-        "diffrax": diffrax.__version__,
-        "numpy": np.__version__,
-        "python": platform.python_version(),
-    }
-
-
 def dataset_bytes(system: AbstractBenchmarkSystem, config: DatasetConfig, *, chunk: int = 50) -> int:
     """An estimate of the memory that generating, saving and loading back the dataset of ``config``
     takes at its peak: its arrays (states, energies and residuals, float64) about four times over
@@ -320,7 +284,7 @@ def generate_dataset(
         "precision": "float64",
         "wall_seconds": time.perf_counter() - started,
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "versions": _versions(),
+        "versions": versions(),
         "machine": {"platform": platform.platform(), "processor": platform.machine(), "jax_backend": jax.default_backend()},
     }
     return Dataset(system=system, config=config, train=train, test=test, metadata=metadata)

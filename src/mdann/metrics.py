@@ -24,15 +24,15 @@ from mdann.catalog import EVALUATION_NAMES, evaluation_files, require_same_names
 from mdann.data import Dataset, Trajectories
 from mdann.mechanics import AbstractMechanicalSystem
 from mdann.models import ConstrainedLagrangian, body_masses, cast_floating, per_body_masses, true_dynamics
-from mdann.rollout import Integrator, rollout_batch
+from mdann.rollout import Dopri5, Integrator, RK4, rollout_batch
 from mdann.simulate import require_float64
 
-EVALUATION_INTEGRATOR = Integrator("dopri5", rtol=1e-6, atol=1e-9, max_steps=100_000)
+EVALUATION_INTEGRATOR = Dopri5(rtol=1e-6, atol=1e-9, max_steps=100_000)
 # Not in SPEC: on the stiff double pendulum the SPEC solver's own energy drift is as large as a good
 # model's error (the exact dynamics through it: MSE_E 36 J² at m2 = 100), so the paper preset also
 # evaluates with this one (the exact dynamics: 1.3e-5 J²).
-TIGHT_EVALUATION_INTEGRATOR = Integrator("dopri5", rtol=1e-9, atol=1e-12, max_steps=400_000)
-FALLBACK_INTEGRATOR = Integrator("rk4", substeps=4)
+TIGHT_EVALUATION_INTEGRATOR = Dopri5(rtol=1e-9, atol=1e-12, max_steps=400_000)
+FALLBACK_INTEGRATOR = RK4(4)
 SHORT_HORIZON = 5.0
 RELATIVE_ERROR_FLOOR = 1e-7
 

@@ -120,7 +120,7 @@ def markdown(results: dict[str, Any], names: list[str], context: dict[str, Any],
 
 def write_outputs(out: Path, names: list[str], context: dict[str, Any]) -> dict[str, Any]:
     """Write ``results.json``, ``report.md`` and ``figures/`` into ``out``; return the results."""
-    from mdann.data import _versions
+    from mdann.provenance import versions
 
     layout = Layout(Path(out))
     carried = read_carried(layout)
@@ -134,7 +134,7 @@ def write_outputs(out: Path, names: list[str], context: dict[str, Any]) -> dict[
         "command": context.get("command"),
         "wall_seconds": context["wall_seconds"],
         "machine": context["machine"],
-        "versions": _versions(),
+        "versions": versions(),
         **tables,
         "pending": waiting,
         "evaluation_floor": evaluation_floors(layout, names),

@@ -42,7 +42,7 @@ from mdann.experiments import (  # noqa: F401  (re-exported: the runner's public
 )
 from mdann.report import write_outputs
 from mdann.runs import CARRIED_FILE, INTEGRATOR_FILE, STATE_FILE, Layout, carried_entry, read_carried
-from mdann.rollout import Integrator
+from mdann.rollout import Dopri5, Integrator
 from mdann.workers import run_tasks, worker_pool, worker_task
 
 
@@ -165,7 +165,7 @@ def prepare_setting(setting: Setting, preset: Preset, directory: str, batch: int
     integrator, floor = choose_integrator(config, dataset, windows, scales, report=lambda line: None)
     record = {
         "setting": setting.key,
-        "integrator": dataclasses.asdict(integrator),
+        "integrator": integrator.to_json(),
         "floor": floor,
         "batch": batch,
         "candidates": candidates,
@@ -193,9 +193,9 @@ def training_config(task: TrainingTask):
         batch=task.batch,
         seeds=task.seeds,
         integrator=task.integrator.method,
-        substeps=task.integrator.substeps,
-        rtol=task.integrator.rtol if task.integrator.method == "dopri5" else None,
-        atol=task.integrator.atol if task.integrator.method == "dopri5" else None,
+        substeps=getattr(task.integrator, "substeps", 1),
+        rtol=task.integrator.rtol if isinstance(task.integrator, Dopri5) else None,
+        atol=task.integrator.atol if isinstance(task.integrator, Dopri5) else None,
         log_every=10,
         checkpoint_every=max(10, min(500, task.steps // 4)),
     )
@@ -464,7 +464,7 @@ def _run_sitting(
                     steps=chosen.steps,
                     batch=chosen.batch,
                     seeds=seeds,
-                    integrator=Integrator(**record["integrator"]),
+                    integrator=Integrator.from_json(record["integrator"]),
                     evaluations=chosen.evaluations,
                     floor=tuple(record["floor"].items()),
                 )
@@ -488,7 +488,7 @@ def _record_sitting(
 ) -> None:
     """Append this sitting to ``reproduce.json`` (also when interrupted, so that the wall time of a
     reproduction done in several sittings adds up)."""
-    from mdann.data import source_revision
+    from mdann.provenance import source_revision
 
     state["sittings"].append({
         "experiments": names, "wall_seconds": round(wall, 1), "workers": workers, "failures": failures,

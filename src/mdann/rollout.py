@@ -6,6 +6,7 @@ rollouts, dopri5 in float64 with an RK4 fallback).
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 from collections.abc import Callable
 from typing import Any, ClassVar
@@ -20,10 +21,6 @@ from jaxtyping import Array
 from mdann.errors import ConfigurationError
 from mdann.simulate import solve_on_grid
 
-ADAPTIVE_SOLVERS: dict[str, Callable[[], diffrax.AbstractAdaptiveSolver]] = {
-    "dopri5": diffrax.Dopri5, "tsit5": diffrax.Tsit5, "bosh3": diffrax.Bosh3, "dopri8": diffrax.Dopri8,
-}
-METHODS = ("rk4", *ADAPTIVE_SOLVERS)
 SCAN_LIMIT = 1024  # fixed RK4 steps up to which a solve is a plain scan (every stage kept for the backward pass)
 
 _RK4_TABLEAU = diffrax.ButcherTableau(
@@ -48,82 +45,214 @@ class ClassicalRK4(diffrax.AbstractERK):
 
 
 @dataclasses.dataclass(frozen=True)
-class Integrator:
-    """How a model is integrated: fixed-step ``rk4`` with ``substeps`` steps per grid interval (the
-    steps land exactly on the grid), or adaptive ``dopri5`` at ``rtol``/``atol`` (or another adaptive
-    explicit tableau of :data:`ADAPTIVE_SOLVERS`: ``tsit5``, ``bosh3``, ``dopri8``).
+class Integrator(abc.ABC):
+    """How a model is integrated over a time grid: an abstract base, like the KKT solvers, with
+    fixed-step :class:`RK4`, the per-window RK4 schedule :class:`PerWindowRK4` and the adaptive
+    explicit tableaus :class:`Dopri5`, :class:`Tsit5`, :class:`Bosh3`, :class:`Dopri8`.
 
-    ``groups`` applies to a batch integrated with shared steps (:func:`rollout_batch`): the batch is
-    solved as that many consecutive groups, so that the caller, by ordering the batch from easy to
-    hard, keeps a few hard members from setting the step size of all the others. Adaptive dopri5
-    gives each group its own step sequence.
+    ``groups`` (where a kind has it) applies to a batch integrated with shared steps
+    (:func:`rollout_batch`): the batch is solved as that many consecutive groups, so that the caller,
+    by ordering the batch from easy to hard, keeps a few hard members from setting the step size of
+    all the others. Every integrator is a frozen dataclass: hashable (compiled programs are keyed by
+    it) and written to JSON and back without loss (:meth:`to_json`, :meth:`from_json`)."""
 
-    ``window_tolerance`` (RK4 only) makes the substeps a per-window schedule: each training window
-    gets the fewest substeps among ``1, 2, 4, …, substeps`` for which the *true* dynamics reach a
-    window loss of at most ``window_tolerance`` (computed once per dataset), and each group of a
-    sorted batch takes the count of its hardest window (:func:`substep_levels`). Training is then a
-    scan of fixed steps: no rejected steps, no recomputation in the backward pass, and a cost that
-    does not grow as the model learns a stiff system."""
+    method: ClassVar[str]  # its name in JSON records, --integrator and describe()
+    adaptive: ClassVar[bool] = False  # steps chosen by error control
+    per_window: ClassVar[bool] = False  # substeps chosen per training window
 
-    method: str = "rk4"
+    def __post_init__(self) -> None:
+        self._check()
+
+    def _check(self) -> None:
+        """Raise :class:`ConfigurationError` for fields out of range."""
+
+    @abc.abstractmethod
+    def describe(self) -> str:
+        """One line for logs, run summaries and reports (``"rk4 ×2 substeps"``)."""
+
+    @abc.abstractmethod
+    def _solve(self, model: Any, z0: Any, ts: Array, norm: Any) -> tuple[Any, Array, Array]:
+        """The states on ``ts`` from ``z0``, whether the solver succeeded, and its step count."""
+
+    def group_count(self, batch: int) -> int:
+        """Groups a shared-step batch of ``batch`` members is solved in: 1 unless the kind groups."""
+        return 1
+
+    def to_json(self) -> dict[str, Any]:
+        """``{"method": ..., **fields}``, what :meth:`from_json` reads back."""
+        return {"method": self.method, **dataclasses.asdict(self)}
+
+    @staticmethod
+    def from_json(record: dict[str, Any]) -> Integrator:
+        """The integrator of a :meth:`to_json` record, or of the flat record of one class that
+        earlier versions wrote (``method``, ``substeps``, ``rtol``, ``atol``, ``max_steps``,
+        ``groups``, ``window_tolerance`` all present; those that do not apply are dropped)."""
+        record = dict(record)
+        method = record.pop("method", None)
+        if method == "rk4" and record.get("window_tolerance") is not None:
+            kind: type[Integrator] = PerWindowRK4
+        elif method in INTEGRATORS:
+            kind = INTEGRATORS[method]
+        else:
+            raise ConfigurationError(f"unknown integrator {method!r}; choose one of {', '.join(METHODS)}")
+        names = {field.name for field in dataclasses.fields(kind)}
+        return kind(**{name: value for name, value in record.items() if name in names})
+
+
+def _positive_integer(name: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ConfigurationError(f"{name} must be a positive integer, got {value!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class RK4(Integrator):
+    """Classical RK4 with ``substeps`` equal steps per grid interval (the steps land exactly on the
+    grid); up to :data:`SCAN_LIMIT` steps a ``lax.scan`` whose reverse pass keeps every stage."""
+
     substeps: int = 1
+    method: ClassVar[str] = "rk4"
+
+    def _check(self) -> None:
+        _positive_integer("substeps", self.substeps)
+
+    def describe(self) -> str:
+        return f"rk4 ×{self.substeps} substeps"
+
+    def _solve(self, model, z0, ts, norm):
+        steps = self.substeps * (ts.shape[0] - 1)
+        if steps <= SCAN_LIMIT:
+            return _fixed_step_solve(model, z0, ts, self.substeps), jnp.asarray(True), jnp.asarray(steps)
+        fine = jnp.linspace(ts[0], ts[-1], steps + 1)
+        adjoint = diffrax.RecursiveCheckpointAdjoint(checkpoints=steps)  # every step kept: 6-7 % faster training steps
+        ys, result, num_steps = solve_on_grid(model, None, z0, ts, ClassicalRK4(), diffrax.StepTo(ts=fine), steps, None, adjoint=adjoint)
+        return ys, result == diffrax.RESULTS.successful, num_steps
+
+
+@dataclasses.dataclass(frozen=True)
+class PerWindowRK4(Integrator):
+    """A per-window RK4 schedule: each training window gets the fewest substeps among
+    ``1, 2, 4, …, substeps`` for which the *true* dynamics reach a window loss of at most
+    ``window_tolerance`` (computed once per dataset), and each group of a sorted batch takes the
+    count of its hardest window (:func:`substep_levels`). Training is then a scan of fixed steps:
+    no rejected steps, no recomputation in the backward pass, and a cost that does not grow as the
+    model learns a stiff system. It integrates sorted batches only (:func:`rollout_batch` with
+    ``levels``)."""
+
+    substeps: int = 32
+    window_tolerance: float = 1e-7
+    groups: int = 1
+    method: ClassVar[str] = "rk4-per-window"
+    per_window: ClassVar[bool] = True
+
+    def _check(self) -> None:
+        _positive_integer("substeps", self.substeps)
+        _positive_integer("groups", self.groups)
+        if not (self.window_tolerance > 0 and np.isfinite(self.window_tolerance)):
+            raise ConfigurationError(f"window_tolerance must be positive and finite, got {self.window_tolerance!r}")
+        if self.substeps & (self.substeps - 1):
+            raise ConfigurationError(f"a per-window schedule needs a power of two as its largest substep count, got {self.substeps}")
+
+    @property
+    def substep_choices(self) -> tuple[int, ...]:
+        """The substep counts the schedule chooses from: ``1, 2, 4, …, substeps``."""
+        return tuple(2**k for k in range(self.substeps.bit_length()))
+
+    def with_substeps(self, substeps: int) -> RK4:
+        """Plain fixed-step RK4 with ``substeps`` substeps (one level of the schedule)."""
+        return RK4(substeps)
+
+    def describe(self) -> str:
+        return (f"rk4 with 1-{self.substeps} substeps per window (true-dynamics window loss <= {self.window_tolerance:g}), "
+                f"batch in {self.groups} groups by difficulty")
+
+    def group_count(self, batch: int) -> int:
+        return _largest_divisor(batch, self.groups)
+
+    def to_json(self) -> dict[str, Any]:
+        return {**super().to_json(), "method": "rk4"}  # read back by its window_tolerance, as earlier versions wrote it
+
+    def _solve(self, model, z0, ts, norm):
+        raise ConfigurationError("a per-window substep schedule integrates a sorted batch: use rollout_batch with levels")
+
+
+def _largest_divisor(batch: int, groups: int) -> int:
+    """The largest divisor of ``batch`` up to ``groups``: equal groups share one compiled solve."""
+    return max(g for g in range(1, min(groups, batch) + 1) if batch % g == 0)
+
+
+@dataclasses.dataclass(frozen=True)
+class AdaptiveIntegrator(Integrator):
+    """An adaptive explicit Runge–Kutta tableau under a PID step-size controller at ``rtol`` /
+    ``atol``, at most ``max_steps`` steps; a batch in ``groups`` gives each group its own step
+    sequence (the max-norm over the group's members)."""
+
     rtol: float = 1e-6
     atol: float = 1e-9
     max_steps: int = 16_384
     groups: int = 1
-    window_tolerance: float | None = None
+    adaptive: ClassVar[bool] = True
+    solver: ClassVar[Callable[[], diffrax.AbstractAdaptiveSolver]]
 
-    def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise ConfigurationError(f"unknown integrator {self.method!r}; choose one of {', '.join(METHODS)}")
-        if not isinstance(self.substeps, int) or self.substeps < 1:
-            raise ConfigurationError(f"substeps must be a positive integer, got {self.substeps!r}")
-        if self.rtol <= 0 or self.atol <= 0 or self.max_steps <= 0:
-            raise ConfigurationError("integrator tolerances and max_steps must be positive")
-        if isinstance(self.groups, bool) or not isinstance(self.groups, int) or self.groups < 1:
-            raise ConfigurationError(f"groups must be a positive integer, got {self.groups!r}")
-        if self.window_tolerance is not None:
-            if self.method != "rk4":
-                raise ConfigurationError("a per-window substep schedule (window_tolerance) needs method 'rk4'")
-            if not (self.window_tolerance > 0 and np.isfinite(self.window_tolerance)):
-                raise ConfigurationError(f"window_tolerance must be positive and finite, got {self.window_tolerance!r}")
-            if self.substeps & (self.substeps - 1):
-                raise ConfigurationError(f"a per-window schedule needs a power of two as its largest substep count, got {self.substeps}")
-
-    @property
-    def adaptive(self) -> bool:
-        """Whether the steps are chosen by error control (every method but ``rk4``)."""
-        return self.method != "rk4"
-
-    @property
-    def per_window(self) -> bool:
-        """Whether the substeps are chosen per window (see the class docstring)."""
-        return self.window_tolerance is not None
-
-    @property
-    def substep_choices(self) -> tuple[int, ...]:
-        """The substep counts a per-window schedule chooses from: ``1, 2, 4, …, substeps``."""
-        return tuple(2**k for k in range(self.substeps.bit_length())) if self.per_window else (self.substeps,)
-
-    def with_substeps(self, substeps: int) -> Integrator:
-        """Plain fixed-step RK4 with ``substeps`` substeps (one level of a per-window schedule)."""
-        return Integrator("rk4", substeps, max_steps=self.max_steps)
+    def _check(self) -> None:
+        if not (self.rtol > 0 and self.atol > 0):
+            raise ConfigurationError("integrator tolerances must be positive")
+        _positive_integer("max_steps", self.max_steps)
+        _positive_integer("groups", self.groups)
 
     def describe(self) -> str:
-        if self.per_window:
-            return (f"rk4 with 1-{self.substeps} substeps per window (true-dynamics window loss <= {self.window_tolerance:g}), "
-                    f"batch in {self.groups} groups by difficulty")
-        if self.method == "rk4":
-            return f"rk4 ×{self.substeps} substeps"
         grouping = f", batch in {self.groups} groups by difficulty" if self.groups > 1 else ""
         return f"{self.method} rtol {self.rtol:g} atol {self.atol:g}{grouping}"
 
     def group_count(self, batch: int) -> int:
-        """Groups a shared-step batch of ``batch`` members is solved in: the largest divisor of
-        ``batch`` up to ``groups`` (equal groups share one compiled solve); 1 for uniform fixed steps."""
-        if self.method == "rk4" and not self.per_window:
-            return 1
-        return max(g for g in range(1, min(self.groups, batch) + 1) if batch % g == 0)
+        return _largest_divisor(batch, self.groups)
+
+    def _solve(self, model, z0, ts, norm):
+        controller = diffrax.PIDController(rtol=self.rtol, atol=self.atol, **({} if norm is None else {"norm": norm}))
+        ys, result, num_steps = solve_on_grid(model, None, z0, ts, type(self).solver(), controller, self.max_steps, None)
+        return ys, result == diffrax.RESULTS.successful, num_steps
+
+
+@dataclasses.dataclass(frozen=True)
+class Dopri5(AdaptiveIntegrator):
+    """Dormand–Prince 5(4): SPEC's evaluation solver and the adaptive training default."""
+
+    method: ClassVar[str] = "dopri5"
+    solver: ClassVar[Callable[[], diffrax.AbstractAdaptiveSolver]] = diffrax.Dopri5
+
+
+@dataclasses.dataclass(frozen=True)
+class Tsit5(AdaptiveIntegrator):
+    """Tsitouras 5(4)."""
+
+    method: ClassVar[str] = "tsit5"
+    solver: ClassVar[Callable[[], diffrax.AbstractAdaptiveSolver]] = diffrax.Tsit5
+
+
+@dataclasses.dataclass(frozen=True)
+class Bosh3(AdaptiveIntegrator):
+    """Bogacki–Shampine 3(2)."""
+
+    method: ClassVar[str] = "bosh3"
+    solver: ClassVar[Callable[[], diffrax.AbstractAdaptiveSolver]] = diffrax.Bosh3
+
+
+@dataclasses.dataclass(frozen=True)
+class Dopri8(AdaptiveIntegrator):
+    """Dormand–Prince 8(7)."""
+
+    method: ClassVar[str] = "dopri8"
+    solver: ClassVar[Callable[[], diffrax.AbstractAdaptiveSolver]] = diffrax.Dopri8
+
+
+INTEGRATORS: dict[str, type[Integrator]] = {kind.method: kind for kind in (RK4, PerWindowRK4, Dopri5, Tsit5, Bosh3, Dopri8)}
+METHODS = tuple(INTEGRATORS)
+
+
+def make_integrator(method: str, **options: Any) -> Integrator:
+    """The integrator named ``method`` (:data:`METHODS`) with ``options`` as its fields."""
+    if method not in INTEGRATORS:
+        raise ConfigurationError(f"unknown integrator {method!r}; choose one of {', '.join(METHODS)}")
+    return INTEGRATORS[method](**options)
 
 
 def substep_levels(required: Array | np.ndarray, groups: int) -> np.ndarray:
@@ -183,30 +312,10 @@ def _fixed_step_solve(model: Any, z0: Any, ts: Array, substeps: int) -> Any:
 
 def _solve(model: Any, q0: Array, v0: Array, ts: Array, integrator: Integrator, norm: Any):
     """:func:`rollout`, also returning the number of solver steps."""
-    z0 = model.encode(q0, v0)
-    if integrator.per_window:
-        raise ConfigurationError("a per-window substep schedule integrates a sorted batch: use rollout_batch with levels")
-    if integrator.method == "rk4" and integrator.substeps * (ts.shape[0] - 1) <= SCAN_LIMIT:
-        ys = _fixed_step_solve(model, z0, ts, integrator.substeps)
-        q, v = jax.vmap(lambda *z: model.decode(z))(*ys)
-        finite = jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(v))
-        return q, v, finite, jnp.asarray(integrator.substeps * (ts.shape[0] - 1))
-    if integrator.method == "rk4":
-        fine = jnp.linspace(ts[0], ts[-1], (ts.shape[0] - 1) * integrator.substeps + 1)
-        solver: diffrax.AbstractSolver = ClassicalRK4()
-        controller: diffrax.AbstractStepSizeController = diffrax.StepTo(ts=fine)
-        dt0, max_steps = None, fine.shape[0] - 1
-        adjoint = diffrax.RecursiveCheckpointAdjoint(checkpoints=max_steps)  # every step kept: 6-7 % faster training steps
-    else:
-        solver = ADAPTIVE_SOLVERS[integrator.method]()
-        extra = {} if norm is None else {"norm": norm}
-        controller = diffrax.PIDController(rtol=integrator.rtol, atol=integrator.atol, **extra)
-        dt0, max_steps = None, integrator.max_steps
-        adjoint = None
-    ys, result, num_steps = solve_on_grid(model, None, z0, ts, solver, controller, max_steps, dt0, adjoint=adjoint)
+    ys, solved, num_steps = integrator._solve(model, model.encode(q0, v0), ts, norm)
     q, v = jax.vmap(lambda *z: model.decode(z))(*ys)
     finite = jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(v))
-    return q, v, (result == diffrax.RESULTS.successful) & finite, num_steps
+    return q, v, solved & finite, num_steps
 
 
 def rollout_batch(

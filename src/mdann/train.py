@@ -55,22 +55,22 @@ from mdann.models import (
     trainable_mask,
     true_dynamics,
 )
-from mdann.rollout import Integrator, rollout_batch, step_counts, substep_levels
+from mdann.rollout import Dopri5, Integrator, PerWindowRK4, RK4, rollout_batch, step_counts, substep_levels
 
 HISTORY = "history.jsonl"
 BOOKKEEPING = ("checkpoint_every", "log_every")  # options that do not change the numbers; free on resume
 MAX_FAULTS = 8  # non-finite steps tolerated (each skipped, learning rate halved) before a run stops
 DIFFICULTY_GROUPS = 5  # dopri5 solves each batch, sorted by window difficulty, in this many groups
-DOPRI5_DEFAULT = Integrator("dopri5", rtol=1e-6, atol=1e-8, groups=DIFFICULTY_GROUPS)  # the finest candidate; --integrator dopri5
+DOPRI5_DEFAULT = Dopri5(rtol=1e-6, atol=1e-8, groups=DIFFICULTY_GROUPS)  # the finest candidate; --integrator dopri5
 # --integrator rk4-per-window: each window the fewest of 1, 2, ..., 32 RK4 substeps its true dynamics need
-PER_WINDOW_DEFAULT = Integrator("rk4", 32, window_tolerance=1e-7, groups=DIFFICULTY_GROUPS)
+PER_WINDOW_DEFAULT = PerWindowRK4(32, 1e-7, groups=DIFFICULTY_GROUPS)
 AUTO_CANDIDATES = (  # the per-window RK4 schedule is not among them: 2.5x slower than dopri5 (benchmarks/RESULTS.md)
-    Integrator("rk4", 1),
-    Integrator("rk4", 2),
-    Integrator("rk4", 4),
-    Integrator("rk4", 8),
-    Integrator("dopri5", rtol=1e-4, atol=1e-6, groups=DIFFICULTY_GROUPS),
-    Integrator("dopri5", rtol=1e-5, atol=1e-7, groups=DIFFICULTY_GROUPS),
+    RK4(1),
+    RK4(2),
+    RK4(4),
+    RK4(8),
+    Dopri5(rtol=1e-4, atol=1e-6, groups=DIFFICULTY_GROUPS),
+    Dopri5(rtol=1e-5, atol=1e-7, groups=DIFFICULTY_GROUPS),
     DOPRI5_DEFAULT,
 )
 
@@ -235,14 +235,13 @@ def choose_integrator(
     """The training integrator of ``config`` and its measured floor on ``windows`` in batches of
     ``batch`` (default ``config.batch``), printed through ``report``."""
     if config.integrator == "rk4":
-        candidates: tuple[Integrator, ...] = (Integrator("rk4", config.substeps),)
+        candidates: tuple[Integrator, ...] = (RK4(config.substeps),)
     elif config.integrator == "rk4-per-window":
         substeps = PER_WINDOW_DEFAULT.substeps if config.substeps == 1 else config.substeps
         candidates = (dataclasses.replace(PER_WINDOW_DEFAULT, substeps=substeps),)
     elif config.integrator == "dopri5":
         candidates = (
-            Integrator(
-                "dopri5",
+            Dopri5(
                 rtol=DOPRI5_DEFAULT.rtol if config.rtol is None else config.rtol,
                 atol=DOPRI5_DEFAULT.atol if config.atol is None else config.atol,
                 groups=DIFFICULTY_GROUPS,
@@ -555,7 +554,7 @@ def _header(config: TrainConfig, dataset: Dataset, step: int, integrator: Integr
         "format_version": CHECKPOINT_VERSION,
         "step": step,
         "config": config.to_json(),
-        "integrator": dataclasses.asdict(integrator),
+        "integrator": integrator.to_json(),
         "integrator_floor": floor,
         "dataset_fingerprint": dataset.fingerprint,
         "system": dataset.metadata["system"],
@@ -615,7 +614,7 @@ def _resume_state(config: TrainConfig, dataset: Dataset, checkpoint_path: Path, 
         raise MdannError(f"the run in {checkpoint_path.parent} is already finished ({header['step']} of {config.steps} steps)")
     header, model, opt_state = load_checkpoint(checkpoint_path, model, opt_state)
     guard = Guard.from_json(header.get("guard"), config.seeds, DTYPES[config.dtype])
-    return model, opt_state, guard, Integrator(**header["integrator"]), header["integrator_floor"], header["step"]
+    return model, opt_state, guard, Integrator.from_json(header["integrator"]), header["integrator_floor"], header["step"]
 
 
 def _finite_or_none(value: float) -> float | None:
