@@ -80,7 +80,7 @@ def main() -> None:
         dataset = generate_dataset(system, config)
         drift = dataset.metadata["summary"]["test"]["max_relative_energy_drift"]
         for label, integrator in (("SPEC", EVALUATION_INTEGRATOR), ("tight", TIGHT_EVALUATION_INTEGRATOR)):
-            metrics, _ = evaluate(true_dynamics(system), dataset, integrator=integrator)
+            metrics = evaluate(true_dynamics(system), dataset, integrator=integrator)[0].to_json()
             row = {
                 "reading": name, "system": system.parameters(), "ground_truth": f"{config.solver} rtol {config.rtol:g} atol {config.atol:g}",
                 "truth_energy_drift": drift, "evaluation": integrator.describe(), "mse_q": metrics["mse_q"]["mean"],

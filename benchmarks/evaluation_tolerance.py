@@ -56,7 +56,7 @@ def main() -> None:
             print(_row(name, EVALUATION_INTEGRATOR.describe(), spec, None))
         model = true_dynamics(dataset.system) if name == "exact dynamics" else load_run(directory, dataset)[0]
         started = time.perf_counter()
-        metrics, _ = evaluate(model, dataset, model_name=name, integrator=tight)
+        metrics = evaluate(model, dataset, model_name=name, integrator=tight)[0].to_json()
         print(_row(name, tight.describe(), metrics, time.perf_counter() - started))
 
 

@@ -34,7 +34,7 @@ from mdann.train import load_run, loss_scales, make_windows, window_losses
 
 
 def summary(model, dataset, loss: float) -> dict:
-    metrics, _ = evaluate(model, dataset)
+    metrics = evaluate(model, dataset)[0].to_json()
     masses = body_masses(model, dataset.train.q.shape[-1]) if isinstance(model, ConstrainedLagrangian) else None
     return {
         "loss": loss,

@@ -83,7 +83,7 @@ def ratio_family(dataset: Dataset, relative: float) -> CoupledPendulum:
 
 
 def score(model, dataset: Dataset, windows: tuple[int, ...]) -> dict:
-    metrics, _ = evaluate(model, dataset)
+    metrics = evaluate(model, dataset)[0].to_json()
     return {
         "window_loss": {str(w): mean_window_loss(model, dataset, w) for w in windows},
         "mse_q": metrics["mse_q"]["mean"],

@@ -213,7 +213,7 @@ def main() -> None:
 
     # evaluation: 100 test rollouts of 15 s, dopri5 1e-6 / 1e-9, float64, the same (untrained) CLNN
     started = time.perf_counter()
-    jax_metrics, _ = evaluate(model, dataset)
+    jax_metrics = evaluate(model, dataset)[0].to_json()
     jax_eval_first = time.perf_counter() - started
     started = time.perf_counter()
     evaluate(model, dataset)

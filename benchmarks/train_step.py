@@ -87,7 +87,7 @@ def main() -> None:
             )
             print(lines[-1], flush=True)
         started = time.perf_counter()
-        metrics, _ = evaluate(true_dynamics(dataset.system), dataset)
+        metrics = evaluate(true_dynamics(dataset.system), dataset)[0].to_json()
         first = time.perf_counter() - started
         started = time.perf_counter()
         evaluate(true_dynamics(dataset.system), dataset)

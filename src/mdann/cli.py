@@ -329,27 +329,24 @@ def command_evaluate(args: argparse.Namespace) -> int:
     else:
         metrics, _ = evaluate_model(args.run, load_dataset(args.data), integrator=integrator)
     if args.json:
-        printable = {k: v for k, v in metrics.items() if k != "per_trajectory"}
+        printable = {k: v for k, v in metrics.to_json().items() if k != "per_trajectory"}
         print(_io.json_text(printable))
         return 0
-    print(f"{metrics['model']} on {metrics['system']} ({metrics['n_trajectories']} test trajectories, {metrics['integrator']})")
+    print(f"{metrics.model} on {metrics.system} ({metrics.n_trajectories} test trajectories, {metrics.integrator})")
     print(f"{'metric':<28}{'full horizon':>28}{'first 5 s':>28}")
-    for label, full, short in (("MSE_q (m²)", "mse_q", "mse_q_5s"), ("MSE_E (J²)", "mse_e", "mse_e_5s")):
-        print(
-            f"{label:<28}{metrics[full]['mean']:>15.3e} ± {metrics[full]['std']:<10.2e}"
-            f"{metrics[short]['mean']:>15.3e} ± {metrics[short]['std']:<10.2e}"
-        )
-    print(f"max constraint violation    {metrics['max_constraint_violation']:.3e}")
-    readings = metrics["mse_e_readings"]
+    for label, full, short in (("MSE_q (m²)", metrics.mse_q, metrics.mse_q_5s), ("MSE_E (J²)", metrics.mse_e, metrics.mse_e_5s)):
+        print(f"{label:<28}{full.mean:>15.3e} ± {full.std:<10.2e}{short.mean:>15.3e} ± {short.std:<10.2e}")
+    print(f"max constraint violation    {metrics.max_constraint_violation:.3e}")
+    readings = metrics.details["mse_e_readings"]
     other = [f"median over trajectories {readings['median']:.3e}", f"‖Ê − E‖₂ / K {readings['norm_over_k']:.3e}"]
     if "learned_energy" in readings:
         other.append(f"with the model's own energy {readings['learned_energy']:.3e}")
     print("other readings of MSE_E: " + ", ".join(other))
-    if "masses" in metrics:
-        learned = ", ".join(f"{m:.4g}" for m in metrics["masses"]["learned"])
-        true = ", ".join(f"{m:g}" for m in metrics["masses"]["true"])
+    if "masses" in metrics.details:
+        learned = ", ".join(f"{m:.4g}" for m in metrics.details["masses"]["learned"])
+        true = ", ".join(f"{m:g}" for m in metrics.details["masses"]["true"])
         print(f"masses: learned {learned} (true {true}; only their ratios are identifiable)")
-    print(f"rollouts: {metrics['fallback_rollouts']} fell back to RK4, {metrics['failed_rollouts']} failed")
+    print(f"rollouts: {metrics.fallback_rollouts} fell back to RK4, {metrics.failed_rollouts} failed")
     return 0
 
 

@@ -24,6 +24,7 @@ from mdann.catalog import EVALUATION_NAMES, evaluation_files, require_same_names
 from mdann.data import Dataset, Trajectories
 from mdann.mechanics import AbstractMechanicalSystem
 from mdann.models import ConstrainedLagrangian, body_masses, cast_floating, per_body_masses, true_dynamics
+from mdann.results import Metrics
 from mdann.rollout import Dopri5, Integrator, RK4, rollout_batch
 from mdann.simulate import require_float64
 
@@ -146,7 +147,7 @@ def score(system: AbstractMechanicalSystem, truth: Trajectories, q_hat: np.ndarr
 
 def evaluate(
     model: Any, dataset: Dataset, *, model_name: str = "model", integrator: Integrator = EVALUATION_INTEGRATOR
-) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+) -> tuple[Metrics, dict[str, np.ndarray]]:
     """Roll ``model`` out on the test split of ``dataset`` with ``integrator`` and score it; returns
     (metrics, curves)."""
     truth = dataset.test
@@ -154,7 +155,7 @@ def evaluate(
     scored = score(dataset.system, truth, q_hat, v_hat)
     scored["curves"]["example_q"] = q_hat[0]
     scored["curves"]["example_v"] = v_hat[0]
-    metrics = {
+    record = {
         "model": model_name,
         "system": dataset.metadata["system"]["name"],
         "system_parameters": dataset.metadata["system"]["parameters"],
@@ -167,10 +168,10 @@ def evaluate(
     if isinstance(model, ConstrainedLagrangian):
         dim = truth.q.shape[-1]
         learned, true_mass = body_masses(model, dim), per_body_masses(dataset.system.mass, dim)
-        metrics["mass_ratios"] = {"learned": (learned / learned[0]).tolist(), "true": (true_mass / true_mass[0]).tolist()}
-        metrics["masses"] = {"learned": learned.tolist(), "true": true_mass.tolist()}
-        metrics["mse_e_readings"]["learned_energy"] = _learned_energy_mse(model, truth, q_hat, v_hat)
-    return metrics, scored["curves"]
+        record["mass_ratios"] = {"learned": (learned / learned[0]).tolist(), "true": (true_mass / true_mass[0]).tolist()}
+        record["masses"] = {"learned": learned.tolist(), "true": true_mass.tolist()}
+        record["mse_e_readings"]["learned_energy"] = _learned_energy_mse(model, truth, q_hat, v_hat)
+    return Metrics.from_json(record), scored["curves"]
 
 
 def _learned_energy_mse(model: ConstrainedLagrangian, truth: Trajectories, q_hat: np.ndarray, v_hat: np.ndarray) -> float:
@@ -185,20 +186,20 @@ def _learned_energy_mse(model: ConstrainedLagrangian, truth: Trajectories, q_hat
     return float(np.mean(np.where(finite, errors.mean(axis=1), np.inf)))
 
 
-def across_seeds(per_seed: list[dict[str, Any]], first_seed: int) -> dict[str, Any]:
+def across_seeds(per_seed: list[Metrics], first_seed: int) -> dict[str, Any]:
     """Table entries of several seeds: mean ± std across seeds of each seed's trajectory-mean, and
     the pooled failure counts. The trajectory-level entries of the result are those of the first seed."""
     keys = ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s")
     summary: dict[str, Any] = {
         "seeds": [first_seed + i for i in range(len(per_seed))],
-        "failed_rollouts": int(sum(m["failed_rollouts"] for m in per_seed)),
-        "fallback_rollouts": int(sum(m["fallback_rollouts"] for m in per_seed)),
-        "max_constraint_violation": float(max(m["max_constraint_violation"] for m in per_seed)),
+        "failed_rollouts": int(sum(m.failed_rollouts for m in per_seed)),
+        "fallback_rollouts": int(sum(m.fallback_rollouts for m in per_seed)),
+        "max_constraint_violation": float(max(m.max_constraint_violation for m in per_seed)),
     }
     for key in keys:
-        means = np.array([m[key]["mean"] for m in per_seed])
+        means = np.array([m.statistic(key).mean for m in per_seed])
         summary[f"{key}_across_seeds"] = _mean_std(means)
-    summary["per_seed"] = [{key: m[key] for key in keys} for m in per_seed]
+    summary["per_seed"] = [{key: m.statistic(key).to_json() for key in keys} for m in per_seed]
     return summary
 
 
@@ -254,7 +255,7 @@ def output_files(integrator: Integrator) -> tuple[str, str]:
 
 def evaluate_model(
     source: str | Path, dataset: Dataset, *, integrator: Integrator = EVALUATION_INTEGRATOR
-) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+) -> tuple[Metrics, dict[str, np.ndarray]]:
     """The metrics of the trained model in ``source`` (a run directory's last checkpoint or a model
     file from ``mdann export``; every seed of a ``--seeds`` run) on ``dataset``, with ``integrator``,
     and the curves of its first seed. Nothing is written."""
@@ -267,14 +268,12 @@ def evaluate_model(
     per_seed = [evaluate(one, dataset, model_name=config["model"], integrator=integrator) for one in unstack_models(model, seeds)]
     metrics, curves = per_seed[0]
     if seeds > 1:
-        metrics = {**metrics, **across_seeds([m for m, _ in per_seed], config["seed"])}
-    metrics["run"] = str(source)
-    metrics["trained_steps"] = header.get("step", header.get("trained_steps"))
-    metrics["dataset_fingerprint"] = dataset.fingerprint
-    return metrics, curves
+        metrics = Metrics.from_json({**metrics.to_json(), **across_seeds([m for m, _ in per_seed], config["seed"])})
+    trained_steps = header.get("step", header.get("trained_steps"))
+    return dataclasses.replace(metrics, run=str(source), trained_steps=trained_steps, dataset_fingerprint=dataset.fingerprint), curves
 
 
-def evaluate_run(run: str | Path, dataset: Dataset, *, integrator: Integrator = EVALUATION_INTEGRATOR) -> dict[str, Any]:
+def evaluate_run(run: str | Path, dataset: Dataset, *, integrator: Integrator = EVALUATION_INTEGRATOR) -> Metrics:
     """Evaluate the last checkpoint of run directory ``run`` on ``dataset`` (:func:`evaluate_model`)
     and write its metrics and curves (of the first seed) into it: ``metrics.json`` and
     ``curves.npz`` for SPEC's solver, ``metrics_tight.json`` and ``curves_tight.npz`` for
@@ -283,12 +282,12 @@ def evaluate_run(run: str | Path, dataset: Dataset, *, integrator: Integrator = 
     metrics_file, curves_file = output_files(integrator)
     metrics, curves = evaluate_model(run, dataset, integrator=integrator)
     _io.atomic_write_bytes(run / curves_file, _io.npz_bytes(curves))
-    _io.atomic_write_json(run / metrics_file, metrics)
+    _io.atomic_write_json(run / metrics_file, metrics.to_json())
     return metrics
 
 
 def is_current(metrics: dict[str, Any] | None, dataset: Dataset, steps: int | None, integrator: Integrator) -> bool:
-    """Whether ``metrics`` (read back from disk) score this dataset, after ``steps`` training steps
+    """Whether the ``metrics.json`` record ``metrics`` (read back from disk) scores this dataset, after ``steps`` training steps
     (None: an untrained model such as the exact dynamics), with ``integrator``."""
     return (
         metrics is not None
@@ -301,7 +300,7 @@ def is_current(metrics: dict[str, Any] | None, dataset: Dataset, steps: int | No
 FLOOR_DIRECTORY = "evaluation_floor"
 
 
-def evaluation_floor(dataset: Dataset, directory: str | Path, *, integrator: Integrator = EVALUATION_INTEGRATOR) -> dict[str, Any]:
+def evaluation_floor(dataset: Dataset, directory: str | Path, *, integrator: Integrator = EVALUATION_INTEGRATOR) -> Metrics:
     """The metrics of the *exact* dynamics (true mass matrix and potential through the KKT core)
     rolled out on the test split exactly as a trained model is, with ``integrator``: what that
     solver's own error contributes to every table entry. Writes the metrics and curves files of
@@ -310,10 +309,10 @@ def evaluation_floor(dataset: Dataset, directory: str | Path, *, integrator: Int
     metrics_file, curves_file = output_files(integrator)
     existing = _io.read_json_or_none(directory / metrics_file)
     if is_current(existing, dataset, None, integrator) and (directory / curves_file).exists():
-        return existing
+        return Metrics.from_json(existing, str(directory / metrics_file))
     metrics, curves = evaluate(true_dynamics(dataset.system), dataset, model_name="exact dynamics", integrator=integrator)
-    metrics["dataset_fingerprint"] = dataset.fingerprint
+    metrics = dataclasses.replace(metrics, dataset_fingerprint=dataset.fingerprint)
     directory.mkdir(parents=True, exist_ok=True)
     _io.atomic_write_bytes(directory / curves_file, _io.npz_bytes(curves))
-    _io.atomic_write_json(directory / metrics_file, metrics)
+    _io.atomic_write_json(directory / metrics_file, metrics.to_json())
     return metrics
