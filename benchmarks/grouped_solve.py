@@ -49,9 +49,15 @@ def main() -> None:
     from mdann.models import trainable_mask, true_dynamics
     from mdann.rollout import Integrator, step_counts
     from mdann.train import (
-        AUTO_CANDIDATES, Guard, TrainConfig, batch_indices, build_optimizer, init_optimizer_state, load_run, loss_scales,
-        make_step, make_windows, order_by_difficulty, window_difficulty,
+        Guard,
+        TrainConfig,
+        batch_indices,
+        build_optimizer,
+        init_optimizer_state,
+        load_run,
+        make_step,
     )
+    from mdann.windows import AUTO_CANDIDATES, loss_scales, make_windows, order_by_difficulty, window_difficulty
 
     if args.data:
         dataset = data.load_dataset(args.data)

@@ -30,7 +30,8 @@ from mdann.data import load_dataset
 from mdann.metrics import evaluate
 from mdann.models import ConstrainedLagrangian, body_masses, cast_floating, trainable_mask
 from mdann.rollout import Integrator
-from mdann.train import load_run, loss_scales, make_windows, window_losses
+from mdann.train import load_run
+from mdann.windows import loss_scales, make_windows, window_losses
 
 
 def summary(model, dataset, loss: float) -> dict:

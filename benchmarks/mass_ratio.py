@@ -39,7 +39,8 @@ from mdann.models import ConstrainedLagrangian, true_dynamics
 from mdann.models.base import cast_floating
 from mdann.rollout import RK4
 from mdann.systems import CoupledPendulum
-from mdann.train import _compiled_window_losses, load_run, loss_scales, make_windows
+from mdann.train import load_run
+from mdann.windows import _compiled_window_losses, loss_scales, make_windows
 
 RELATIVE_RATIOS = (1.0, 1.001, 1.003, 1.01, 1.03, 1.1, 1.25, 1.5, 2.0, 5.8)
 WINDOWS = (5, 25, 100, 500)

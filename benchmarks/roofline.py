@@ -61,8 +61,24 @@ def main() -> None:
     from mdann.models import cast_floating, trainable_mask
     from mdann.rollout import _BatchedModel
     from mdann.train import (
-        Guard, TrainConfig, batch_indices, build_model, build_optimizer, choose_integrator, group_levels, init_optimizer_state,
-        load_run, loss_scales, make_step, make_windows, order_by_difficulty, train, training_step, window_difficulty,
+        Guard,
+        TrainConfig,
+        batch_indices,
+        build_model,
+        build_optimizer,
+        init_optimizer_state,
+        load_run,
+        make_step,
+        train,
+        training_step,
+    )
+    from mdann.windows import (
+        choose_integrator,
+        group_levels,
+        loss_scales,
+        make_windows,
+        order_by_difficulty,
+        window_difficulty,
     )
 
     def flops(function, *operands) -> float:

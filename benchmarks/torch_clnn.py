@@ -111,7 +111,8 @@ def main() -> None:
     from mdann.metrics import evaluate
     from mdann.models import trainable_mask
     from mdann.rollout import RK4
-    from mdann.train import Guard, TrainConfig, batch_indices, build_model, build_optimizer, loss_scales, make_step, make_windows
+    from mdann.train import Guard, TrainConfig, batch_indices, build_model, build_optimizer, make_step
+    from mdann.windows import loss_scales, make_windows
 
     torch.set_num_threads(args.threads)
     system = systems.make_system("coupled-pendulum")

@@ -39,10 +39,8 @@ def main() -> None:
     from mdann import data, systems
     from mdann.metrics import evaluate
     from mdann.models import parameter_count, trainable_mask, true_dynamics
-    from mdann.train import (
-        Guard, TrainConfig, batch_indices, build_model, build_optimizer, choose_integrator, loss_scales, make_step, make_windows,
-        order_by_difficulty, window_difficulty,
-    )
+    from mdann.train import Guard, TrainConfig, batch_indices, build_model, build_optimizer, make_step
+    from mdann.windows import choose_integrator, loss_scales, make_windows, order_by_difficulty, window_difficulty
 
     lines = ["| system | model | parameters | integrator | compile s | step ms (median) | steps/s |", "|---|---|---|---|---|---|---|"]
     evaluation_lines = []

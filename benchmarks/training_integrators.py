@@ -53,8 +53,21 @@ def main() -> None:
     from mdann.models import trainable_mask
     from mdann.rollout import make_integrator
     from mdann.train import (
-        PER_WINDOW_DEFAULT, Guard, TrainConfig, batch_indices, build_optimizer, group_levels,
-        init_optimizer_state, integrator_floor, load_run, loss_scales, make_step, make_windows, order_by_difficulty,
+        Guard,
+        TrainConfig,
+        batch_indices,
+        build_optimizer,
+        init_optimizer_state,
+        load_run,
+        make_step,
+    )
+    from mdann.windows import (
+        PER_WINDOW_DEFAULT,
+        group_levels,
+        integrator_floor,
+        loss_scales,
+        make_windows,
+        order_by_difficulty,
         window_difficulty,
     )
 

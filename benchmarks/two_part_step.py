@@ -41,9 +41,16 @@ def main() -> None:
     from mdann.models import cast_floating, trainable_mask
     from mdann.rollout import Integrator
     from mdann.train import (
-        Guard, TrainConfig, TwoPartStep, batch_indices, build_optimizer, init_optimizer_state, load_run, loss_scales, make_step,
-        make_windows, order_by_difficulty, window_difficulty,
+        Guard,
+        TrainConfig,
+        TwoPartStep,
+        batch_indices,
+        build_optimizer,
+        init_optimizer_state,
+        load_run,
+        make_step,
     )
+    from mdann.windows import loss_scales, make_windows, order_by_difficulty, window_difficulty
 
     dataset = data.load_dataset(args.data)
     model, header = load_run(args.run, dataset)

@@ -14,21 +14,14 @@ from mdann import models
 from mdann.models import true_dynamics
 from mdann import rollout
 from mdann.rollout import Dopri5, PerWindowRK4, RK4, rollout_batch
-from mdann.train import (
-    Guard,
-    TrainConfig,
-    build_model,
-    build_optimizer,
+from mdann.train import Guard, TrainConfig, build_model, build_optimizer, load_run, make_step, parse_schedule, train
+from mdann.windows import (
     choose_integrator,
     group_levels,
     integrator_floor,
-    load_run,
     loss_scales,
-    make_step,
     make_windows,
     order_by_difficulty,
-    parse_schedule,
-    train,
     window_difficulty,
     window_losses,
 )
@@ -227,15 +220,16 @@ def test_an_integrator_chosen_beforehand_trains_bit_identically_without_measurin
     """`mdann reproduce` chooses the training integrator once per dataset and hands it, with its floor,
     to every training: the run must be the one that choosing it again would give."""
     from mdann import train as train_module
+    from mdann import windows as windows_module
 
     _, dataset = tiny_datasets["double"]
     config = TrainConfig(model="clnn", options={"width": 8}, steps=6, batch=8, log_every=2, integrator="dopri5", rtol=1e-4, atol=1e-6)
     itself = train(dataset, config, tmp_path / "itself", report=lambda _: None, progress=False)
     windows = make_windows(dataset.train.q, dataset.train.v, dataset.train.t, config.window)
     chosen = choose_integrator(config, dataset, windows, loss_scales(dataset.train.q, dataset.train.v, config.loss_scale), lambda _: None)
-    assert chosen[0].groups == train_module.DIFFICULTY_GROUPS
+    assert chosen[0].groups == windows_module.DIFFICULTY_GROUPS
     measured = []
-    monkeypatch.setattr(train_module, "integrator_floor", lambda *arguments, **options: measured.append(1))
+    monkeypatch.setattr(windows_module, "integrator_floor", lambda *arguments, **options: measured.append(1))
     handed = train(dataset, config, tmp_path / "handed", report=lambda _: None, progress=False, integrator=chosen)
     assert measured == []
     for a, b in zip(_arrays(itself.model), _arrays(handed.model), strict=True):

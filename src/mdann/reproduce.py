@@ -142,7 +142,8 @@ def prepare_setting(setting: Setting, preset: Preset, directory: str, batch: int
     from mdann.data import ensure_dataset
     from mdann.metrics import EVALUATIONS, FLOOR_DIRECTORY, evaluation_floor
     from mdann.systems import make_system
-    from mdann.train import AUTO_CANDIDATES, TrainConfig, choose_integrator, loss_scales, make_windows
+    from mdann.train import TrainConfig
+    from mdann.windows import AUTO_CANDIDATES, choose_integrator, loss_scales, make_windows
 
     started = time.perf_counter()
     system = make_system(setting.system, dict(setting.parameters))
