@@ -17,6 +17,7 @@ import pytest
 
 from mdann import _io
 from mdann.cli import main
+from mdann.errors import MdannError
 from mdann.checkpoint import CHECKPOINT, load_run, read_checkpoint_header
 
 NODE = ["--option", "width=8", "--batch", "4", "--integrator", "rk4", "--log-every", "1"]
@@ -212,7 +213,7 @@ def test_a_directory_in_use_is_refused_and_a_stale_lock_taken_over(tiny_datasets
     out.mkdir()
     (out / _io.LOCK_FILE).write_text(str(os.getpid()))  # a live process holds it
     code, _, stderr = run(capsys, "train", "node", "--data", data, "--out", out, *NODE, "--steps", "1")
-    assert_one_line_error(code, stderr, f"in use by another mdann process (pid {os.getpid()})")
+    assert_one_line_error(code, stderr, f"in use by another mdann process (pid {os.getpid()})")  # a bare pid: an earlier version's lock
     assert not (out / CHECKPOINT).exists()
 
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
@@ -220,6 +221,17 @@ def test_a_directory_in_use_is_refused_and_a_stale_lock_taken_over(tiny_datasets
     (out / _io.LOCK_FILE).write_text(str(dead.pid))  # its holder is gone
     code, _, _ = run(capsys, "train", "node", "--data", data, "--out", out, *NODE, "--steps", "1")
     assert code == 0 and (out / CHECKPOINT).exists() and not (out / _io.LOCK_FILE).exists()
+
+    other = tmp_path / "other-host"
+    other.mkdir()
+    (other / _io.LOCK_FILE).write_text(json.dumps({"host": "elsewhere.example", "pid": 4242}))  # a live heartbeat: just written
+    code, _, stderr = run(capsys, "train", "node", "--data", data, "--out", other, *NODE, "--steps", "1")
+    assert_one_line_error(code, stderr, "is in use by mdann process 4242 on host elsewhere.example (its heartbeat 0 s ago)")
+    past = time.time() - 3600
+    os.utime(other / _io.LOCK_FILE, (past, past))  # its heartbeat stopped an hour ago
+    code, _, stderr = run(capsys, "train", "node", "--data", data, "--out", other, *NODE, "--steps", "1")
+    assert code == 0 and (other / CHECKPOINT).exists() and not (other / _io.LOCK_FILE).exists()
+    assert "taking over the lock of" in stderr and "from process 4242 on host elsewhere.example: no heartbeat for 3600 s" in stderr
 
     dataset_dir = tmp_path / "dataset"
     dataset_dir.mkdir()
@@ -305,6 +317,7 @@ import sys
 from mdann import reproduce
 reproduce.PRESETS["long"] = reproduce.Preset("long", "a reproduction that runs until stopped", 10, 5, 1_000_000, batch=20)
 from mdann.cli import main
+from mdann.errors import MdannError
 sys.exit(main(["reproduce", "table1", "--preset", "long", "--out", sys.argv[1], "--models", "node"]))
 """
 
@@ -470,3 +483,22 @@ def test_a_training_step_beyond_the_memory_limit_is_refused_before_it_writes_any
     assert code == 2 and "Traceback" not in stderr and printed[0].startswith("integrator floor") and len(printed) == 2
     assert error.startswith("mdann: error: a training step of clnn (16 windows of 5 samples, rk4 ×32 substeps) would need about")
     assert not (tmp_path / "run").exists()
+
+
+def test_a_held_lock_records_its_host_and_pid_and_keeps_its_heartbeat(tmp_path):
+    """While held, the lock names this host and process and its modification time is refreshed (here
+    every 0.05 s); a second holder in the same process is refused; leaving removes it."""
+    import socket
+
+    lock = _io.DirectoryLock(tmp_path, heartbeat=0.05)
+    with lock:
+        path = tmp_path / _io.LOCK_FILE
+        assert json.loads(path.read_text()) == {"host": socket.gethostname(), "pid": os.getpid()}
+        past = time.time() - 3600
+        os.utime(path, (past, past))
+        time.sleep(0.3)
+        assert time.time() - path.stat().st_mtime < 5
+        with pytest.raises(MdannError, match=rf"in use by another mdann process \(pid {os.getpid()}\)"):
+            with _io.DirectoryLock(tmp_path):
+                pass
+    assert not path.exists()

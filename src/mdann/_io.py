@@ -7,7 +7,11 @@ import io
 import json
 import math
 import os
+import socket
+import sys
 import tempfile
+import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +20,8 @@ from typing import TYPE_CHECKING
 from mdann.errors import MdannError
 
 LOCK_FILE = ".lock"
+LOCK_HEARTBEAT_SECONDS = 30.0  # how often a held lock's modification time is refreshed
+LOCK_STALE_SECONDS = 120.0  # a lock of another host without a heartbeat for this long is taken over
 
 if TYPE_CHECKING:
     import numpy as np
@@ -101,11 +107,20 @@ def sha256_file(path: str | os.PathLike) -> str:
 
 
 class DirectoryLock:
-    """An exclusive lock on an output directory (a ``.lock`` file holding the owner's pid): a second mdann
-    process writing into it fails clearly; a lock left by a process that no longer exists is taken over."""
+    """An exclusive lock on an output directory: a ``.lock`` file holding the owner's host and pid
+    (JSON), whose modification time the owner refreshes every ``heartbeat`` seconds while it holds it.
 
-    def __init__(self, directory: Path):
+    A second mdann process writing into the directory fails clearly. A lock is taken over when its
+    holder is gone: on this host, when its pid no longer exists; on another host sharing the file
+    system (whose processes cannot be seen from here), when its heartbeat is older than ``stale``
+    seconds — said in one line on standard error. A lock of an earlier version (a bare pid) counts as
+    this host's."""
+
+    def __init__(self, directory: Path, *, heartbeat: float = LOCK_HEARTBEAT_SECONDS, stale: float = LOCK_STALE_SECONDS):
         self.path = Path(directory) / LOCK_FILE
+        self.heartbeat, self.stale = heartbeat, stale
+        self._stop = threading.Event()
+        self._beating: threading.Thread | None = None
 
     def __enter__(self) -> DirectoryLock:
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -113,30 +128,72 @@ class DirectoryLock:
             try:
                 handle = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
             except FileExistsError:
-                if self._holder_alive():
-                    raise MdannError(
-                        f"{self.path.parent} is in use by another mdann process (pid {self.path.read_text().strip()}); "
-                        f"wait for it or choose another --out"
-                    ) from None
-                self.path.unlink(missing_ok=True)  # left by a process that no longer exists
+                self._refuse_or_take_over()
                 continue
             with os.fdopen(handle, "w") as stream:
-                stream.write(str(os.getpid()))
+                stream.write(json.dumps({"host": socket.gethostname(), "pid": os.getpid()}))
+            self._stop.clear()
+            self._beating = threading.Thread(target=self._beat, name="mdann-lock-heartbeat", daemon=True)
+            self._beating.start()
             return self
         raise MdannError(f"could not lock {self.path.parent}")
 
-    def _holder_alive(self) -> bool:
+    def _refuse_or_take_over(self) -> None:
+        """Raise when the lock's holder may still be running; else remove its lock."""
+        host, pid = self._holder()
+        here = socket.gethostname()
+        if host is None or host == here:
+            if pid is not None and _process_alive(pid):
+                raise MdannError(f"{self.path.parent} is in use by another mdann process (pid {pid}); wait for it or choose another --out")
+        else:
+            try:
+                age = time.time() - self.path.stat().st_mtime
+            except FileNotFoundError:
+                return  # released meanwhile
+            if age <= self.stale:
+                raise MdannError(
+                    f"{self.path.parent} is in use by mdann process {pid} on host {host} (its heartbeat {age:.0f} s ago); "
+                    f"wait for it or choose another --out"
+                )
+            print(f"mdann: taking over the lock of {self.path.parent} from process {pid} on host {host}: "
+                  f"no heartbeat for {age:.0f} s (more than {self.stale:.0f} s)", file=sys.stderr)
+        self.path.unlink(missing_ok=True)
+
+    def _holder(self) -> tuple[str | None, int | None]:
+        """Host and pid recorded in the lock file (host None for a bare pid); (None, None) when unreadable."""
         try:
-            pid = int(self.path.read_text().strip())
-        except (OSError, ValueError):
-            return False
+            text = self.path.read_text().strip()
+        except OSError:
+            return None, None
         try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
-            return False
-        except PermissionError:
-            return True
-        return True
+            record = json.loads(text)
+        except json.JSONDecodeError:
+            return None, None
+        if isinstance(record, int):
+            return None, record
+        if isinstance(record, dict) and isinstance(record.get("pid"), int):
+            return str(record.get("host")), record["pid"]
+        return None, None
+
+    def _beat(self) -> None:
+        while not self._stop.wait(self.heartbeat):
+            try:
+                os.utime(self.path)
+            except OSError:
+                return
 
     def __exit__(self, *exc) -> None:
+        self._stop.set()
+        if self._beating is not None:
+            self._beating.join()
         self.path.unlink(missing_ok=True)
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
