@@ -30,12 +30,7 @@ class Statistic:
         """``{"mean": ..., "std": ...}``; a JSON ``null`` (how a non-finite value is written) reads as ``inf``."""
         return Statistic(*(math.inf if record[key] is None else float(record[key]) for key in ("mean", "std")))
 
-    @property
-    def finite(self) -> bool:
-        return math.isfinite(self.mean) and math.isfinite(self.std)
 
-
-STATISTICS = ("mse_q", "mse_e", "mse_v", "mse_state", "mse_q_body_summed", "mse_q_5s", "mse_e_5s")
 # The order of metrics.json's keys as mdann.metrics.evaluate writes them; keys it does not know
 # (from a later version) follow in their own order.
 KEY_ORDER = (
@@ -110,9 +105,5 @@ class Metrics:
             raise KeyError(name)
         return Statistic.from_json(value)
 
-    def with_details(self, **entries: Any) -> Metrics:
-        """A copy with ``entries`` added to (or replacing those of) ``details``."""
-        return dataclasses.replace(self, details={**self.details, **entries})
 
-
-__all__ = ["KEY_ORDER", "Metrics", "STATISTICS", "Statistic"]
+__all__ = ["KEY_ORDER", "Metrics", "Statistic"]
