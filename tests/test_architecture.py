@@ -10,7 +10,7 @@ SOURCE = Path(__file__).resolve().parents[1] / "src"
 
 FLOORS = (  # lowest first; keep in step with docs/architecture.md
     ("mdann.errors", "mdann._version", "mdann.catalog", "mdann.config", "mdann.paper", "mdann.runtime", "mdann._params",
-     "mdann._memory", "mdann._io", "mdann.workers", "mdann.provenance", "mdann.results"),
+     "mdann._memory", "mdann._io", "mdann.workers", "mdann.ray_executor", "mdann.provenance", "mdann.results"),
     ("mdann.mechanics",),
     ("mdann.simulate", "mdann.systems", "mdann.systems.base", "mdann.systems.pendulums", "mdann.systems.mast",
      "mdann.rollout"),

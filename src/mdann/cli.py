@@ -55,6 +55,16 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _non_negative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (value >= 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be non-negative and finite, got {text}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     from mdann.catalog import SOLVER_NAMES, SYSTEM_NAMES
 
@@ -197,7 +207,25 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument(
         "--models", default=None, metavar="M1,M2", help="comma-separated subset of the methods (default: all four)"
     )
-    reproduce.add_argument("--workers", type=_positive_int, default=None, help="worker processes (default: min(2, CPU cores))")
+    reproduce.add_argument(
+        "--workers", type=_positive_int, default=None,
+        help="worker processes (default: min(2, CPU cores)); with --executor ray, tasks at a time (default: as many as the cluster's CPUs allow)",
+    )
+    reproduce.add_argument(
+        "--executor", choices=("local", "ray"), default="local",
+        help="where the datasets, trainings and deployments run: local worker processes (default) or Ray tasks (pip install 'mdann[ray]')",
+    )
+    reproduce.add_argument(
+        "--address", default=None, metavar="ADDRESS",
+        help="with --executor ray: the cluster to join (auto, host:port or ray://host:port); default: start a Ray head node on this machine for the run",
+    )
+    reproduce.add_argument(
+        "--storage", choices=("shared", "driver"), default="shared",
+        help="with --executor ray: shared (default): every node sees DIR at the same path, and a retried training resumes from its checkpoint; "
+        "driver: tasks get their inputs from this machine and send their files back, to be written here",
+    )
+    reproduce.add_argument("--cpus-per-task", type=_positive_float, default=1.0, help="with --executor ray: CPUs each task asks for (default 1)")
+    reproduce.add_argument("--gpus-per-task", type=_non_negative_float, default=0.0, help="with --executor ray: GPUs each task asks for (default 0)")
     reproduce.add_argument("--json", action="store_true", help="print results.json instead of the tables")
     reproduce.add_argument(
         "--report-only", action="store_true",
@@ -441,8 +469,15 @@ def command_reproduce(args: argparse.Namespace) -> int:
     else:
         say = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
         models = [m.strip() for m in args.models.split(",") if m.strip()] if args.models else None
+        cluster = None
+        if args.executor == "ray":
+            from mdann.ray_executor import RayCluster
+
+            cluster = RayCluster(args.address, args.cpus_per_task, args.gpus_per_task, args.storage)
+        elif args.address is not None or args.storage != "shared" or args.cpus_per_task != 1.0 or args.gpus_per_task != 0.0:
+            raise ConfigurationError("--address, --storage, --cpus-per-task and --gpus-per-task need --executor ray")
         results = reproduce(
-            names, args.preset, args.out, seeds=args.seeds, models=models, workers=args.workers, say=say, command=command
+            names, args.preset, args.out, seeds=args.seeds, models=models, workers=args.workers, say=say, command=command, cluster=cluster
         )
     if args.json:
         print(_io.json_text(results))

@@ -273,14 +273,19 @@ def evaluate_model(
     return dataclasses.replace(metrics, run=str(source), trained_steps=trained_steps, dataset_fingerprint=dataset.fingerprint), curves
 
 
-def evaluate_run(run: str | Path, dataset: Dataset, *, integrator: Integrator = EVALUATION_INTEGRATOR) -> Metrics:
+def evaluate_run(
+    run: str | Path, dataset: Dataset, *, integrator: Integrator = EVALUATION_INTEGRATOR, recorded_as: str | None = None
+) -> Metrics:
     """Evaluate the last checkpoint of run directory ``run`` on ``dataset`` (:func:`evaluate_model`)
     and write its metrics and curves (of the first seed) into it: ``metrics.json`` and
     ``curves.npz`` for SPEC's solver, ``metrics_tight.json`` and ``curves_tight.npz`` for
-    :data:`TIGHT_EVALUATION_INTEGRATOR`."""
+    :data:`TIGHT_EVALUATION_INTEGRATOR`. The metrics name the run ``recorded_as`` when given (where
+    the run lives for whoever asked, when it is evaluated elsewhere: a Ray task's scratch copy)."""
     run = Path(run)
     metrics_file, curves_file = output_files(integrator)
     metrics, curves = evaluate_model(run, dataset, integrator=integrator)
+    if recorded_as is not None:
+        metrics = dataclasses.replace(metrics, run=recorded_as)
     _io.atomic_write_bytes(run / curves_file, _io.npz_bytes(curves))
     _io.atomic_write_json(run / metrics_file, metrics.to_json())
     return metrics

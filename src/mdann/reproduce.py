@@ -7,7 +7,8 @@
     out/report.md, results.json, figures/*.png
 
 Independent trainings run in separate worker processes (two processes use both cores at full speed
-each; threads do not, see benchmarks/RESULTS.md). Every stage is skipped when its output is already
+each; threads do not, see benchmarks/RESULTS.md), or as tasks on a Ray cluster
+(:mod:`mdann.ray_executor`). Every stage is skipped when its output is already
 on disk and unfinished trainings resume from their checkpoints, so the same command run again
 completes an interrupted reproduction.
 """
@@ -15,13 +16,14 @@ completes an interrupted reproduction.
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import dataclasses
 import json
 import os
 import platform
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +45,8 @@ from mdann.experiments import (  # noqa: F401  (re-exported: the runner's public
 from mdann.report import write_outputs
 from mdann.runs import CARRIED_FILE, INTEGRATOR_FILE, STATE_FILE, Layout, carried_entry, read_carried
 from mdann.rollout import Dopri5, Integrator
-from mdann.workers import run_tasks, worker_pool, worker_task
+from mdann.ray_executor import RayCluster, RayExecutor
+from mdann.workers import rebased, run_tasks, worker_pool, worker_task
 
 
 # Seconds per training step at batch 200, measured (benchmarks/RESULTS.md); used only to order the
@@ -77,6 +80,7 @@ class TrainingTask:
     integrator: Integrator
     evaluations: tuple[str, ...] = ("spec",)  # names of metrics.EVALUATIONS
     floor: tuple[tuple[str, Any], ...] = ()  # the integrator's floor (its items), measured when the dataset was prepared
+    recorded_run: str | None = None  # the run's path in its metrics when the task was moved (see `moved`)
 
     @property
     def label(self) -> str:
@@ -97,6 +101,17 @@ class TrainingTask:
     @property
     def work(self) -> tuple[Callable[..., Any], tuple]:
         return train_and_evaluate, (self,)
+
+    @property
+    def reads(self) -> tuple[str, ...]:
+        return (self.data, self.run)
+
+    def moved(self, old_root: str, new_root: str) -> TrainingTask:
+        """The task with its paths under ``new_root``; its metrics still name the run where it was."""
+        return dataclasses.replace(
+            self, data=rebased(self.data, old_root, new_root), run=rebased(self.run, old_root, new_root),
+            recorded_run=self.recorded_run or self.run,
+        )
 
 
 def _dataset_config(preset: Preset):
@@ -132,6 +147,13 @@ class PrepareTask:
     @property
     def work(self) -> tuple[Callable[..., Any], tuple]:
         return prepare_setting, (self.setting, self.preset, self.directory, self.batch)
+
+    @property
+    def reads(self) -> tuple[str, ...]:
+        return (self.directory,)
+
+    def moved(self, old_root: str, new_root: str) -> PrepareTask:
+        return dataclasses.replace(self, directory=rebased(self.directory, old_root, new_root))
 
 
 @worker_task
@@ -220,7 +242,7 @@ def train_and_evaluate(task: TrainingTask) -> dict[str, Any]:
         return evaluation.is_current(_io.read_json_or_none(run / evaluation.metrics_file), dataset, task.steps)
 
     step = _checkpoint_step(run)
-    if step is None and all(scored(evaluation) for evaluation in evaluations):
+    if step is None and evaluations and all(scored(evaluation) for evaluation in evaluations):
         # A finished run whose checkpoint is gone (checkpoints are not kept under git): its metrics
         # score all task.steps on this dataset, so there is nothing to train or evaluate again.
         return {"label": task.label, "evaluated": False, "trained": False}
@@ -237,7 +259,7 @@ def train_and_evaluate(task: TrainingTask) -> dict[str, Any]:
     evaluated = False
     for evaluation in evaluations:
         if trained or not scored(evaluation):
-            evaluate_run(run, dataset, integrator=evaluation.integrator)
+            evaluate_run(run, dataset, integrator=evaluation.integrator, recorded_as=task.recorded_run)
             evaluated = True
     return {"label": task.label, "evaluated": evaluated, "trained": trained}
 
@@ -275,6 +297,13 @@ class MastTask:
     @property
     def work(self) -> tuple[Callable[..., Any], tuple]:
         return run_mast_task, (self,)
+
+    @property
+    def reads(self) -> tuple[str, ...]:
+        return (self.path,)
+
+    def moved(self, old_root: str, new_root: str) -> MastTask:
+        return dataclasses.replace(self, path=rebased(self.path, old_root, new_root), figures=rebased(self.figures, old_root, new_root))
 
 
 @worker_task
@@ -435,6 +464,20 @@ def carried_models(carried: dict[str, Any], out: Path, setting: Setting, models:
     return [m for m in models if carried_entry(carried, setting, m) is not None and not Layout(out).run(setting, m).exists()]
 
 
+@contextlib.contextmanager
+def _executor(cluster: RayCluster | None, workers: int, out: Path) -> Iterator[tuple[Any, int, str]]:
+    """The local pool of ``workers`` processes, or the Ray ``cluster`` (``workers`` tasks at a time,
+    or as many as its CPUs allow when 0); with the number of tasks run at once and its name."""
+    if cluster is None:
+        with worker_pool(workers) as pool:
+            yield pool, workers, f"{workers} worker process(es)"
+        return
+    with RayExecutor(cluster, out) as executor:
+        slots = workers or executor.slots
+        where = "a local Ray head node" if cluster.address is None else f"the Ray cluster at {cluster.address}"
+        yield executor, slots, f"{slots} Ray task(s) at a time on {where} ({cluster.storage} storage)"
+
+
 def _run_sitting(
     names: list[str],
     chosen: Preset,
@@ -446,14 +489,16 @@ def _run_sitting(
     say: Callable[[str], None],
     show_bar: bool,
     carried: dict[str, Any],
-) -> tuple[dict[Setting, dict[str, Any]], list[str]]:
-    """One sitting: prepare the datasets, then train, evaluate and deploy on a pool of ``workers``
-    (all but the ``carried`` cells)."""
+    cluster: RayCluster | None = None,
+) -> tuple[dict[Setting, dict[str, Any]], list[str], int]:
+    """One sitting: prepare the datasets, then train, evaluate and deploy on the local pool of
+    ``workers`` or on the Ray ``cluster`` (all but the ``carried`` cells). Returns the prepared
+    settings' records, the failures and the number of tasks run at once."""
     kept = {setting: carried_models(carried, out, setting, trained_models) for setting in settings}
     for setting, models in kept.items():
         if models:
             say(f"  {setting.key}: kept from {out / CARRIED_FILE}, not trained: {', '.join(models)}")
-    with worker_pool(workers) as pool:
+    with _executor(cluster, workers, out) as (executor, slots, described):
 
         def trainings_of(setting: Setting, record: dict[str, Any]) -> list[TrainingTask]:
             return [
@@ -477,11 +522,11 @@ def _run_sitting(
         prepares = [PrepareTask(s, chosen, str(Layout(out).data(s)), chosen.batch) for s in settings]
         trained = sum(len(trained_models) - len(kept[s]) for s in settings)
         if trained:
-            say(f"training and evaluating {trained} model(s) with {workers} worker process(es), each once its dataset is ready")
+            say(f"training and evaluating {trained} model(s) with {described}, each once its dataset is ready")
         masts = _mast_tasks(chosen, out) if any(EXPERIMENTS[name].deploys_mast for name in names) else []
         if masts:
             say(f"deploying the scissor mast: {', '.join(task.label for task in masts)}")
-        return _run_tasks(pool, [*prepares, *masts], trainings_of, workers, say, show_bar)
+        return (*_run_tasks(executor, [*prepares, *masts], trainings_of, slots, say, show_bar), slots)
 
 
 def _record_sitting(
@@ -545,9 +590,12 @@ def reproduce(
     say: Callable[[str], None] = print,
     show_bar: bool | None = None,
     command: str | None = None,
+    cluster: RayCluster | None = None,
 ) -> dict[str, Any]:
     """Run (or complete) the experiments with the budget of ``preset_name`` into ``out``; write the
-    report, ``results.json`` and the figures; return the results."""
+    report, ``results.json`` and the figures; return the results. The tasks run in ``workers`` local
+    processes (default: min(2, CPU cores)), or on the Ray ``cluster`` when one is given (``workers``
+    at a time, default: as many as its CPUs allow)."""
 
     names = resolve_experiments(experiments)
     chosen = preset(preset_name)
@@ -557,9 +605,9 @@ def reproduce(
         raise ConfigurationError(f"unknown model(s) {', '.join(unknown)}; choose from {', '.join(MODEL_ORDER)}")
     if not isinstance(seeds, int) or seeds < 1:
         raise ConfigurationError(f"seeds must be a positive integer, got {seeds!r}")
-    workers = workers or min(2, os.cpu_count() or 1)
-    if workers < 1:
+    if workers is not None and workers < 1:
         raise ConfigurationError(f"workers must be positive, got {workers}")
+    workers = workers or (0 if cluster is not None else min(2, os.cpu_count() or 1))
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ConfigurationError(f"--out {out} exists and is not a directory")
@@ -573,7 +621,9 @@ def reproduce(
         trained_models = [model for model in MODEL_ORDER if model in models]
         began = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
         try:
-            prepared, failures = _run_sitting(names, chosen, settings, trained_models, seeds, out, workers, say, show_bar, carried)
+            prepared, failures, workers = _run_sitting(
+                names, chosen, settings, trained_models, seeds, out, workers, say, show_bar, carried, cluster
+            )
         except BaseException as error:  # Ctrl-C, SIGTERM or a crash: the time spent still counts
             failures = [] if isinstance(error, KeyboardInterrupt) else [f"sitting ended by {type(error).__name__}: {error}"]
             _record_sitting(out, state, names, workers, began, time.perf_counter() - started, failures=failures, interrupted=True)

@@ -4,9 +4,10 @@ A task is any object with the few attributes of :class:`Task` (its function and 
 arguments, a label, an estimated cost, the kind of compiled programs it builds, and whether other
 tasks wait for it). :func:`run_tasks` hands tasks, one per worker slot at a time, to any
 ``concurrent.futures.Executor``-like backend (anything with ``submit(function, *arguments)``
-returning a future); a finished task may add new ones (a dataset adds its trainings). The default
-backend is :func:`worker_pool`, local spawned processes with JAX configured that stop with their
-parent; a distributed backend is another executor passed in its place.
+returning a future), or to one with ``submit_task(task)`` that reads more of the task (its
+resources, the files it reads); a finished task may add new ones (a dataset adds its trainings).
+The default backend is :func:`worker_pool`, local spawned processes with JAX configured that stop
+with their parent; :class:`mdann.ray_executor.RayExecutor` runs the same tasks on a Ray cluster.
 """
 
 from __future__ import annotations
@@ -43,6 +44,20 @@ class Task(Protocol):
 
     @property
     def work(self) -> tuple[Callable[..., Any], tuple]: ...  # the function to run and its arguments
+
+    # Needed only where nodes share no files (mdann.ray_executor, storage "driver"):
+    @property
+    def reads(self) -> tuple[str, ...]: ...  # the files and directories it reads (absolute paths)
+
+    def moved(self, old_root: str, new_root: str) -> Task: ...  # itself with its paths under new_root
+
+
+def rebased(path: str, old_root: str, new_root: str) -> str:
+    """``path``, which lies under ``old_root``, at the same place under ``new_root``."""
+    relative = os.path.relpath(path, old_root)
+    if relative == ".." or relative.startswith(".." + os.sep) or os.path.isabs(relative):
+        raise ValueError(f"{path} is not under {old_root}")
+    return os.path.join(new_root, relative)
 
 
 class TaskQueue:
@@ -94,12 +109,17 @@ def run_tasks(
     queue = TaskQueue(tasks, slots)
     running: dict[concurrent.futures.Future, tuple[Task, int]] = {}
 
+    def submit(task: Task) -> concurrent.futures.Future:
+        if hasattr(executor, "submit_task"):
+            return executor.submit_task(task)
+        function, arguments = task.work
+        return executor.submit(function, *arguments)
+
     def fill_free_slots() -> None:
         busy = {slot for _, slot in running.values()}
         for slot in range(slots):
             if slot not in busy and (task := queue.take(slot)) is not None:
-                function, arguments = task.work
-                running[executor.submit(function, *arguments)] = (task, slot)
+                running[submit(task)] = (task, slot)
 
     fill_free_slots()
     while running:
@@ -222,4 +242,4 @@ def worker_pool(workers: int) -> WorkerPool:
     return WorkerPool(workers, mp_context=context, initializer=_worker_start, initargs=pinning)
 
 
-__all__ = ["TRACE_SECONDS", "Task", "TaskQueue", "WorkerPool", "run_tasks", "worker_cores", "worker_pool", "worker_task"]
+__all__ = ["TRACE_SECONDS", "Task", "TaskQueue", "WorkerPool", "rebased", "run_tasks", "worker_cores", "worker_pool", "worker_task"]
