@@ -18,7 +18,7 @@ FLOORS = (  # lowest first; keep in step with docs/architecture.md
      "mdann.data"),
     ("mdann.checkpoint", "mdann.windows"),
     ("mdann.train", "mdann.control", "mdann.metrics"),
-    ("mdann.runs", "mdann.figures"),
+    ("mdann.runs", "mdann.figures", "mdann.tensorboard_export"),
     ("mdann.experiments",),
     ("mdann.report",),
     ("mdann.reproduce",),

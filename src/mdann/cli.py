@@ -162,13 +162,19 @@ def build_parser() -> argparse.ArgumentParser:
 
     export = commands.add_parser(
         "export",
-        help="write a run's trained model as a weights-only model file that loads without its dataset",
+        help="write a run's trained model as a weights-only model file that loads without its dataset, or its training history for TensorBoard",
         description="Write the trained model of RUN (its last checkpoint, without the optimizer state) to FILE: a JSON "
         "header line (method, options, system, steps, SHA-256) and the model's arrays. `mdann evaluate FILE`, "
-        "`mdann predict FILE` and `mdann.load_model(FILE)` read it.",
+        "`mdann predict FILE` and `mdann.load_model(FILE)` read it. With --tensorboard, write RUN's history.jsonl "
+        "(loss, gradient norm, learning rate, learned masses at each logged step) as a TensorBoard event file.",
     )
     export.add_argument("run", metavar="RUN", type=Path, help="run directory (from `mdann train`)")
-    export.add_argument("--out", required=True, type=Path, metavar="FILE", help="model file to write, e.g. model.eqx")
+    export.add_argument("--out", type=Path, metavar="FILE", help="model file to write, e.g. model.eqx")
+    export.add_argument(
+        "--tensorboard", type=Path, metavar="DIR",
+        help="write the training history as a TensorBoard event file into DIR (pip install 'mdann[tensorboard]'); "
+        "the wall time of each point is the training's own seconds since the run began",
+    )
 
     predict = commands.add_parser(
         "predict",
@@ -208,7 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--models", default=None, metavar="M1,M2", help="comma-separated subset of the methods (default: all four)"
     )
     reproduce.add_argument(
-        "--workers", type=_positive_int, default=None,
+        "--workers", type=_positive_int, default=None, metavar="N",
         help="worker processes (default: min(2, CPU cores)); with --executor ray, tasks at a time (default: as many as the cluster's CPUs allow)",
     )
     reproduce.add_argument(
@@ -224,8 +230,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="with --executor ray: shared (default): every node sees DIR at the same path, and a retried training resumes from its checkpoint; "
         "driver: tasks get their inputs from this machine and send their files back, to be written here",
     )
-    reproduce.add_argument("--cpus-per-task", type=_positive_float, default=1.0, help="with --executor ray: CPUs each task asks for (default 1)")
-    reproduce.add_argument("--gpus-per-task", type=_non_negative_float, default=0.0, help="with --executor ray: GPUs each task asks for (default 0)")
+    reproduce.add_argument("--cpus-per-task", type=_positive_float, default=1.0, metavar="N", help="with --executor ray: CPUs each task asks for (default 1)")
+    reproduce.add_argument("--gpus-per-task", type=_non_negative_float, default=0.0, metavar="N", help="with --executor ray: GPUs each task asks for (default 0)")
     reproduce.add_argument("--json", action="store_true", help="print results.json instead of the tables")
     reproduce.add_argument(
         "--report-only", action="store_true",
@@ -379,14 +385,22 @@ def command_evaluate(args: argparse.Namespace) -> int:
 
 
 def command_export(args: argparse.Namespace) -> int:
-    from mdann.checkpoint import export_model
+    if args.out is None and args.tensorboard is None:
+        raise ConfigurationError("export needs --out FILE (the model), --tensorboard DIR (the training history), or both")
+    if args.tensorboard is not None:
+        from mdann.tensorboard_export import export_tensorboard
 
-    header = export_model(args.run, args.out)
-    config = header["config"]
-    print(
-        f"{config['model']} ({header['system']['name']}, {header['trained_steps']} steps, {config['seeds']} seed(s)) -> {args.out} "
-        f"({args.out.stat().st_size / 1e6:.2f} MB, sha256 {header['payload_sha256'][:12]})"
-    )
+        written, records = export_tensorboard(args.run, args.tensorboard)
+        print(f"training history of {args.run} ({records} records) -> {written}")
+    if args.out is not None:
+        from mdann.checkpoint import export_model
+
+        header = export_model(args.run, args.out)
+        config = header["config"]
+        print(
+            f"{config['model']} ({header['system']['name']}, {header['trained_steps']} steps, {config['seeds']} seed(s)) -> {args.out} "
+            f"({args.out.stat().st_size / 1e6:.2f} MB, sha256 {header['payload_sha256'][:12]})"
+        )
     return 0
 
 
