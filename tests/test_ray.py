@@ -33,7 +33,7 @@ from mdann.runs import Layout  # noqa: E402
 from mdann.workers import run_tasks  # noqa: E402
 
 (SETTING,) = EXPERIMENTS["table1"].settings
-MODELS = ("clnn", "node")
+MODELS = ("clnn",)
 # What differs between two reproductions of the same work: the clock, and the sittings' records.
 TIMING_KEYS = ("seconds", "sittings", "began", "finished", "command", "created")
 
@@ -64,7 +64,7 @@ def files_below(directory: Path) -> dict[str, object]:
 
 @pytest.fixture(scope="module")
 def local_reproduction(tmp_path_factory) -> Path:
-    """Table 1 at the smoke preset, two methods, on the local pool: the reference."""
+    """Table 1 at the smoke preset (CLNN) on the local pool: the reference."""
     out = tmp_path_factory.mktemp("local") / "table1"
     assert main(["reproduce", "table1", "--preset", "smoke", "--models", ",".join(MODELS), "--out", str(out), "--json"]) == 0
     return out

@@ -290,4 +290,4 @@ def worker_environment() -> dict[str, str]:
     return environment
 
 
-__all__ = ["RETRIES", "STORAGES", "RayCluster", "RayExecutor", "pack", "unpack", "worker_environment"]
+__all__ = ["RETRIES", "STORAGES", "RayCluster", "RayExecutor", "claimed_cores", "pack", "unpack", "worker_environment"]
