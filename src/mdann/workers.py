@@ -45,9 +45,10 @@ class Task(Protocol):
     @property
     def work(self) -> tuple[Callable[..., Any], tuple]: ...  # the function to run and its arguments
 
-    # Needed only where nodes share no files (mdann.ray_executor, storage "driver"):
+    # Needed only by mdann.ray_executor: to send a task's inputs where nodes share no files, and to
+    # run it under another root (a scratch directory, or the absolute path of a relative one).
     @property
-    def reads(self) -> tuple[str, ...]: ...  # the files and directories it reads (absolute paths)
+    def reads(self) -> tuple[str, ...]: ...  # the files and directories it reads, under its root
 
     def moved(self, old_root: str, new_root: str) -> Task: ...  # itself with its paths under new_root
 
