@@ -51,32 +51,10 @@ def claimed_cores(count: int) -> Iterator[tuple[int, ...]]:
     if not hasattr(os, "sched_setaffinity"):  # Linux only, as fcntl is POSIX only
         yield ()
         return
-    import fcntl
-
     available = sorted(os.sched_getaffinity(0))
-    directory = Path(tempfile.gettempdir()) / CORE_CLAIMS
-    if count < len(available):
-        try:
-            directory.mkdir(exist_ok=True)
-        except OSError:
-            count = len(available)  # nowhere to claim cores: no pinning
-    held: list[tuple[int, int]] = []  # (core, open lock file)
+    held = _lock_free_cores(available, count) if count < len(available) else []
     try:
-        if count < len(available):
-            for core in available:
-                try:
-                    handle = os.open(directory / str(core), os.O_CREAT | os.O_RDONLY, 0o644)
-                except OSError:  # another user's claim file: that core counts as taken
-                    continue
-                try:
-                    fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                except OSError:
-                    os.close(handle)
-                    continue
-                held.append((core, handle))
-                if len(held) == count:
-                    break
-        cores = tuple(core for core, _ in held) if len(held) == count else ()
+        cores = tuple(core for core, _ in held)
         if cores:
             os.sched_setaffinity(0, set(cores))
         try:
@@ -87,6 +65,35 @@ def claimed_cores(count: int) -> Iterator[tuple[int, ...]]:
     finally:
         for _, handle in held:
             os.close(handle)
+
+
+def _lock_free_cores(available: list[int], count: int) -> list[tuple[int, int]]:
+    """``count`` of the ``available`` cores, each with the open claim file this process now holds
+    locked; none when fewer are free (or claims cannot be made here)."""
+    import fcntl
+
+    directory = Path(tempfile.gettempdir()) / CORE_CLAIMS
+    try:
+        directory.mkdir(exist_ok=True)
+    except OSError:
+        return []
+    held: list[tuple[int, int]] = []
+    for core in available:
+        try:
+            handle = os.open(directory / str(core), os.O_CREAT | os.O_RDONLY, 0o644)
+        except OSError:  # another user's claim file: that core counts as taken
+            continue
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(handle)
+            continue
+        held.append((core, handle))
+        if len(held) == count:
+            return held
+    for _, handle in held:
+        os.close(handle)
+    return []
 
 
 def _in_worker(function: Callable[..., Any], arguments: tuple, cpus: float) -> Any:
@@ -203,7 +210,7 @@ class RayExecutor:
         return False
 
     def _stop_running(self) -> None:
-        running = [reference for reference in list(self._running) if not _done(self._ray, reference)]
+        running = list(self._running)  # a task leaves the list as it finishes
         for reference in running:
             self._ray.cancel(reference)  # KeyboardInterrupt in the task: a training checkpoints
         if running:
@@ -272,11 +279,6 @@ def _require_reachable(address: str, seconds: float = 5.0) -> None:
         socket.create_connection((host.strip("[]"), int(port)), timeout=seconds).close()
     except OSError as error:
         raise ConfigurationError(f"cannot reach the Ray cluster at {address}: {error.strerror or error}") from None
-
-
-def _done(ray: Any, reference: Any) -> bool:
-    ready, _ = ray.wait([reference], timeout=0)
-    return bool(ready)
 
 
 def worker_environment() -> dict[str, str]:

@@ -202,24 +202,39 @@ def floor_entry(layout: Layout, setting: Setting) -> dict[str, Any] | None:
     return entry
 
 
-def history_records(history: Path) -> list[tuple[int, float, bool]] | None:
-    """``(step, seconds, starts a sitting)`` of each readable record of ``history.jsonl`` (None
-    without a file). A sitting starts at a record marked ``sitting_start`` or, in a history written
-    before records were marked, where ``seconds`` decrease (each sitting counts from its own start)."""
+def readable_history(history: Path) -> list[dict[str, Any]] | None:
+    """The records of ``history.jsonl`` that have a step and seconds (None without a file)."""
     try:
         lines = history.read_text().splitlines()
     except OSError:
         return None
-    records: list[tuple[int, float, bool]] = []
+    records = []
     for line in lines:
         try:
             record = json.loads(line)
-            step, seconds = int(record["step"]), float(record["seconds"])
+            int(record["step"]), float(record["seconds"])
         except (ValueError, KeyError, TypeError):
             continue
-        starts = not records or bool(record.get("sitting_start")) or seconds < records[-1][1]
-        records.append((step, seconds, starts))
+        records.append(record)
     return records
+
+
+def sitting_timing(records: list[dict[str, Any]]) -> list[tuple[int, float, bool]]:
+    """``(step, seconds, starts a sitting)`` of each of :func:`readable_history`'s ``records``. A
+    sitting starts at a record marked ``sitting_start`` or, in a history written before records were
+    marked, where ``seconds`` decrease (each sitting counts from its own start)."""
+    timing: list[tuple[int, float, bool]] = []
+    for record in records:
+        step, seconds = int(record["step"]), float(record["seconds"])
+        starts = not timing or bool(record.get("sitting_start")) or seconds < timing[-1][1]
+        timing.append((step, seconds, starts))
+    return timing
+
+
+def history_records(history: Path) -> list[tuple[int, float, bool]] | None:
+    """:func:`sitting_timing` of the readable records of ``history.jsonl`` (None without a file)."""
+    records = readable_history(history)
+    return None if records is None else sitting_timing(records)
 
 
 def training_losses(history: Path) -> tuple[list[int], list[float]] | None:

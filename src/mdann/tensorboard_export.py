@@ -9,14 +9,14 @@ package (``pip install 'mdann[tensorboard]'``) writes the files; it is imported 
 
 from __future__ import annotations
 
-import json
+import math
 import os
 import shutil
 import tempfile
 from pathlib import Path
 
 from mdann.errors import ConfigurationError, MdannError
-from mdann.runs import history_records
+from mdann.runs import readable_history, sitting_timing
 
 SKIPPED_FIELDS = ("step", "seconds", "sitting_start")
 
@@ -24,12 +24,11 @@ SKIPPED_FIELDS = ("step", "seconds", "sitting_start")
 def history_scalars(history: Path) -> list[tuple[int, float, dict[str, float]]]:
     """``(step, training seconds since the run began, {tag: value})`` of each record of
     ``history.jsonl``; a lost value (null, not finite) is left out."""
-    timing = history_records(history)
-    if not timing:
+    records = readable_history(history)
+    if not records:
         raise MdannError(f"{history} holds no training history")
-    records = [json.loads(line) for line in history.read_text().splitlines() if _is_record(line)]
     offset, previous_seconds, rows = 0.0, 0.0, []
-    for (step, seconds, starts), record in zip(timing, records, strict=True):
+    for (step, seconds, starts), record in zip(sitting_timing(records), records, strict=True):
         if starts and rows:
             offset += previous_seconds  # the earlier sittings' time
         previous_seconds = seconds
@@ -39,20 +38,10 @@ def history_scalars(history: Path) -> list[tuple[int, float, dict[str, float]]]:
                 continue
             items = enumerate(value) if isinstance(value, list) else [(None, value)]
             for index, item in items:
-                if isinstance(item, (int, float)) and not isinstance(item, bool) and item == item and abs(item) != float("inf"):
+                if isinstance(item, (int, float)) and not isinstance(item, bool) and math.isfinite(item):
                     values[name if index is None else f"{name}/{index}"] = float(item)
         rows.append((step, offset + seconds, values))
     return rows
-
-
-def _is_record(line: str) -> bool:
-    """Whether ``line`` is a history record that :func:`mdann.runs.history_records` also reads."""
-    try:
-        record = json.loads(line)
-        int(record["step"]), float(record["seconds"])
-    except (ValueError, KeyError, TypeError):
-        return False
-    return True
 
 
 def export_tensorboard(run: str | os.PathLike, directory: str | os.PathLike) -> tuple[Path, int]:
