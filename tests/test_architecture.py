@@ -13,6 +13,7 @@ FLOORS = (  # lowest first; keep in step with docs/architecture.md
      "mdann._memory", "mdann._io", "mdann.workers", "mdann.ray_executor", "mdann.provenance", "mdann.results"),
     ("mdann.mechanics",),
     ("mdann.simulate", "mdann.systems", "mdann.systems.base", "mdann.systems.pendulums", "mdann.systems.mast",
+     "mdann.systems.from_file",
      "mdann.rollout"),
     ("mdann.models", "mdann.models.base", "mdann.models.nets", "mdann.models.black_box", "mdann.models.lagrangian",
      "mdann.data"),

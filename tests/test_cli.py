@@ -100,7 +100,7 @@ def test_installed_entry_point_prints_no_traceback(tmp_path):
     command = [str(executable)] if executable.exists() else [shutil.which("mdann") or "mdann"]
     result = subprocess.run(command + ["simulate", "nope", "--out", str(tmp_path / "x")], capture_output=True, text=True)
     assert result.returncode == 2
-    assert result.stderr.strip() == "mdann: error: unknown system 'nope'; known systems: chain-pendulum, coupled-pendulum, double-pendulum"
+    assert result.stderr.strip() == "mdann: error: unknown system 'nope'; known systems: chain-pendulum, coupled-pendulum, double-pendulum, or your own as FILE.py:FACTORY"
     assert "Traceback" not in result.stderr
 
 

@@ -23,7 +23,7 @@ from mdann._version import __version__
 from mdann.data import Dataset
 from mdann.errors import MdannError
 from mdann.models import AbstractDynamicsModel, make_model
-from mdann.systems import make_system
+from mdann.systems import system_from_record
 
 CHECKPOINT = "checkpoint.eqx"
 SUMMARY = "run.json"
@@ -69,7 +69,7 @@ def _template(config: dict[str, Any], system_record: dict[str, Any]) -> Abstract
     """A model of the structure ``config`` describes, for the system of ``system_record``. Every array
     of a model, its input normalization and its copy of the system's parameters included, is a leaf
     that a checkpoint stores, so the template's values do not matter, only its structure."""
-    system = make_system(system_record["name"], system_record["parameters"])
+    system = system_from_record(system_record)
     return fresh_model(
         config["model"], system, system.dim, normalization=(np.zeros(system.dim), 1.0), options=config["options"],
         seed=config["seed"], seeds=config.get("seeds", 1), dtype=config["dtype"],

@@ -78,7 +78,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="generate a ground-truth dataset (train and test splits) for a benchmark system",
         description="Generate the paper's data protocol for SYSTEM and print its conservation summary.",
     )
-    simulate.add_argument("system", metavar="SYSTEM", help=f"one of: {', '.join(SYSTEM_NAMES)}")
+    simulate.add_argument(
+        "system", metavar="SYSTEM",
+        help=f"one of: {', '.join(SYSTEM_NAMES)}; or your own, FILE.py:FACTORY, where FACTORY(**params) returns an mdann.systems.CustomSystem",
+    )
     simulate.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory")
     simulate.add_argument("--param", action="append", metavar="NAME=VALUE", help="system parameter, e.g. m2=200 (repeatable)")
     simulate.add_argument("--n-train", type=_positive_int, default=100, help="training trajectories (default 100)")
@@ -429,11 +432,11 @@ def command_predict(args: argparse.Namespace) -> int:
     from mdann.checkpoint import load_model, unstack_models
     from mdann.mechanics import check_consistent_state
     from mdann.metrics import EVALUATION_INTEGRATOR, RolloutStatus, predict
-    from mdann.systems import make_system
+    from mdann.systems import system_from_record
 
     model, header = load_model(args.model)
     model = unstack_models(model, header["config"].get("seeds", 1))[0]
-    system = make_system(header["system"]["name"], header["system"]["parameters"])
+    system = system_from_record(header["system"])
     q0 = _state_argument(args.q0, (np.shape(system.mass)[0], system.dim), "q0")
     v0 = _state_argument(args.v0, q0.shape, "v0")
     check_consistent_state(system, q0, v0)

@@ -31,7 +31,7 @@ from mdann.provenance import versions
 from mdann.errors import ConfigurationError, DatasetError, SimulationError
 from mdann.mechanics import choose_kkt_solver, kinetic_energy, velocity_constraint
 from mdann.simulate import PAPER_ATOL, PAPER_RTOL, SOLVERS, require_float64, simulate
-from mdann.systems import AbstractBenchmarkSystem, make_system
+from mdann.systems import AbstractBenchmarkSystem, system_from_record
 
 FORMAT = "mdann-dataset"
 FORMAT_VERSION = 1
@@ -277,7 +277,7 @@ def generate_dataset(
     metadata = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
-        "system": {"name": system.name, "parameters": system.parameters()},
+        "system": system.record(),
         "config": config.to_json(),
         "seeds": seeds,
         "summary": {"train": summarize(system, train), "test": summarize(system, test)},
@@ -405,8 +405,7 @@ def holds_dataset(directory: str | Path, system: AbstractBenchmarkSystem, config
     if not (root / "dataset.json").exists():
         return False
     existing = read_sidecar(root)
-    wanted = {"name": system.name, "parameters": system.parameters()}
-    return existing.get("system") == wanted and existing.get("config") == config.to_json()
+    return existing.get("system") == system.record() and existing.get("config") == config.to_json()
 
 
 def _sample_count(config: DatasetConfig) -> int:
@@ -469,7 +468,7 @@ def load_dataset(directory: str | Path) -> Dataset:
     metadata = read_sidecar(root)
     try:
         config = DatasetConfig(**metadata["config"])
-        system = make_system(metadata["system"]["name"], metadata["system"]["parameters"])
+        system = system_from_record(metadata["system"])
     except (TypeError, KeyError, ConfigurationError) as error:
         raise DatasetError(f"{root / 'dataset.json'} describes an invalid system or config ({error})") from None
     bodies = system.mass.shape[0]

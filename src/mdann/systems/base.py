@@ -4,6 +4,7 @@ it from a sidecar) and an initial-condition sampler whose states satisfy the con
 from __future__ import annotations
 
 import abc
+from collections.abc import Callable
 from typing import Any, ClassVar
 
 import equinox as eqx
@@ -13,7 +14,7 @@ import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from mdann.errors import ConfigurationError
-from mdann.mechanics import AbstractMechanicalSystem, is_concrete, project_to_constraints
+from mdann.mechanics import AbstractMechanicalSystem, MechanicalSystem, is_concrete, project_to_constraints
 
 
 def positive_vector(name: str, values: Any, size: int | None = None) -> Array | np.ndarray:
@@ -62,6 +63,10 @@ class AbstractBenchmarkSystem(AbstractMechanicalSystem):
     def parameters(self) -> dict[str, Any]:
         """The constructor arguments that rebuild this system (recorded in dataset sidecars)."""
 
+    def record(self) -> dict[str, Any]:
+        """What a dataset's sidecar records to rebuild this system (:func:`mdann.systems.system_from_record`)."""
+        return {"name": self.name, "parameters": self.parameters()}
+
     @abc.abstractmethod
     def raw_initial_state(self, key: PRNGKeyArray) -> tuple[Array, Array]:
         """One sampled state ``(q, v)`` before projection onto the constraint manifold."""
@@ -97,3 +102,48 @@ def _sample_and_project(system: AbstractBenchmarkSystem, keys: PRNGKeyArray, tol
         return project_to_constraints(system, q, v, 0.0, tol=tol)
 
     return jax.vmap(one)(keys)
+
+
+class CustomSystem(MechanicalSystem, AbstractBenchmarkSystem):
+    """A system given by its parts and an initial-state sampler, for systems defined in users' files.
+
+    ``mass``, ``potential``, ``constraints`` and ``force`` are those of
+    :class:`~mdann.mechanics.MechanicalSystem` (whose checks they get); ``dim`` is each body's spatial
+    dimension and ``initial_state(key) -> (q, v)`` draws one state, each of shape ``(bodies, dim)``,
+    which :meth:`sample_initial_states` projects onto ``Φ = Φ̇ = 0``. Such a system is rebuilt from
+    the file that defines it (:func:`mdann.systems.load_system`), which is what a dataset records.
+    """
+
+    initial_state_fn: Callable[[PRNGKeyArray], tuple[Array, Array]]
+    spatial_dim: int = eqx.field(static=True)
+    name: ClassVar[str] = "custom"
+
+    def __init__(
+        self,
+        mass: Any,
+        dim: int,
+        potential: Callable[[Array], Array],
+        initial_state: Callable[[PRNGKeyArray], tuple[Array, Array]],
+        constraints: Callable[[Array, Array], Array] | None = None,
+        force: Callable[[Array, Array, Array], Array] | None = None,
+    ):
+        if isinstance(dim, bool) or not isinstance(dim, (int, np.integer)) or dim < 1:
+            raise ConfigurationError(f"dim must be a positive integer, got {dim!r}")
+        if not callable(initial_state):
+            raise ConfigurationError("initial_state must be a callable key -> (q, v)")
+        MechanicalSystem.__init__(self, mass, potential, constraints, force)
+        self.initial_state_fn = initial_state
+        self.spatial_dim = int(dim)
+
+    @property
+    def dim(self) -> int:
+        return self.spatial_dim
+
+    def parameters(self) -> dict[str, Any]:
+        raise ConfigurationError(
+            "a CustomSystem cannot be rebuilt from a name: define it in a file and load it with "
+            "mdann.systems.load_system('FILE.py:FACTORY'), whose record names the file"
+        )
+
+    def raw_initial_state(self, key: PRNGKeyArray) -> tuple[Array, Array]:
+        return self.initial_state_fn(key)
