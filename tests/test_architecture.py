@@ -16,7 +16,7 @@ FLOORS = (  # lowest first; keep in step with docs/architecture.md
      "mdann.systems.from_file",
      "mdann.rollout"),
     ("mdann.models", "mdann.models.base", "mdann.models.nets", "mdann.models.black_box", "mdann.models.lagrangian",
-     "mdann.data"),
+     "mdann.data", "mdann.measured"),
     ("mdann.checkpoint", "mdann.windows"),
     ("mdann.train", "mdann.control", "mdann.metrics"),
     ("mdann.runs", "mdann.figures", "mdann.tensorboard_export"),

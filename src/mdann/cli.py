@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from mdann._version import __version__
-from mdann.errors import ConfigurationError, MdannError
+from mdann.errors import ConfigurationError, DatasetError, MdannError
 
 EXIT_USER_ERROR = 2
 
@@ -97,12 +97,46 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument(
         "--paper-tolerances", action="store_true", help="the paper's dopri5 at rtol 1e-6 / atol 1e-9 instead of the tight default"
     )
+    simulate.add_argument(
+        "--noise", type=_non_negative_float, default=0.0, metavar="SIGMA",
+        help="add Gaussian noise of standard deviation SIGMA to the training split's positions (m) and velocities (m/s); "
+        "the exact states are kept beside them and the test split stays exact (default 0)",
+    )
     simulate.add_argument("--overwrite", action="store_true", help="replace a different dataset already in --out")
     simulate.add_argument(
         "--max-memory", metavar="SIZE",
         help="refuse a dataset whose estimated memory exceeds SIZE (8G, 500M, or off; default: half the memory available)",
     )
     simulate.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+
+    imports = commands.add_parser(
+        "import",
+        help="make a dataset of measured (or elsewhere simulated) trajectories of a known system",
+        description=(
+            "Read trajectories of SYSTEM from FILE (.npz with t, q and optionally v; or .csv with the columns "
+            "trajectory,t,q1..qN[,v1..vN]) on one uniform time grid, and write them as a dataset to DIR, with "
+            "energies and constraint residuals computed by the system. Velocities absent from the file are estimated."
+        ),
+    )
+    imports.add_argument("file", metavar="FILE", type=Path, help="the trajectories (.npz or .csv)")
+    imports.add_argument(
+        "--system", required=True, metavar="SYSTEM", help=f"one of: {', '.join(SYSTEM_NAMES)}; or FILE.py:FACTORY"
+    )
+    imports.add_argument("--param", action="append", metavar="NAME=VALUE", help="system parameter, e.g. m2=200 (repeatable)")
+    imports.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory")
+    imports.add_argument("--test", type=Path, metavar="FILE", help="the test trajectories, in a file of their own")
+    imports.add_argument("--n-test", type=_positive_int, metavar="N", help="without --test: the last N trajectories of FILE are the test split (default a fifth)")
+    imports.add_argument(
+        "--velocities", choices=["differences", "spline", "smoothing-spline"], default="differences",
+        help="how to estimate velocities that FILE lacks: central differences (default), an interpolating cubic spline, "
+        "or a smoothing spline for noisy positions",
+    )
+    imports.add_argument(
+        "--tolerance", type=_positive_float, default=1e-3,
+        help="largest constraint residual |Φ(q)| accepted in the positions (default 1e-3, in the constraints' units)",
+    )
+    imports.add_argument("--overwrite", action="store_true", help="replace a dataset already in --out")
+    imports.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
     from mdann.catalog import MODEL_NAMES
     from mdann.config import DTYPE_NAMES, short_number, training_defaults
@@ -202,7 +236,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="run the paper's experiments: datasets, the four methods, evaluation, the mast, report and figures",
         description=(
             "Reproduce EXPERIMENT (the paper's table1, table2, stiffness, table3, or all four; or coupling, a sweep of the "
-            "coupled pendulum's spring constant that the paper does not have) with the budget of --preset into DIR: "
+            "coupled pendulum's spring constant, or noise, CLNN's and MDANN's errors against the noise on the double pendulum's "
+            "training data; neither is in the paper) with the budget of --preset into DIR: "
             "report.md, results.json, figures/. Run the same command again to resume an interrupted reproduction."
         ),
     )
@@ -278,7 +313,7 @@ def _dataset_config(args: argparse.Namespace):
 
     common = dict(
         n_train=args.n_train, n_test=args.n_test, t_train=args.t_train, t_test=args.t_test, dt=args.dt, seed=args.seed,
-        max_steps=args.max_steps,
+        max_steps=args.max_steps, noise=args.noise,
     )
     config = DatasetConfig.paper_tolerances(**common) if args.paper_tolerances else DatasetConfig(**common)
     overrides = {
@@ -291,17 +326,25 @@ def _print_summary(metadata: dict[str, Any], out: Path, reused: bool, as_json: b
     if as_json:
         from mdann import _io
 
-        print(_io.json_text({"directory": str(out), "reused": reused, **{k: metadata[k] for k in ("system", "config", "summary")}}))
+        keys = ("system", "imported" if "imported" in metadata else "config", "summary")
+        print(_io.json_text({"directory": str(out), "reused": reused, **{k: metadata[k] for k in keys}}))
         return
     system = metadata["system"]
-    config = metadata["config"]
     parameters = ", ".join(f"{k}={v}" for k, v in system["parameters"].items())
-    state = "reused (same system and protocol already on disk)" if reused else f"generated in {metadata['wall_seconds']:.1f} s"
-    print(f"{system['name']} ({parameters}) -> {out}: {state}")
-    print(
-        f"solver {config['solver']} rtol {config['rtol']:g} atol {config['atol']:g}, dt {config['dt']:g} s, "
-        f"seeds train {metadata['seeds']['train']} / test {metadata['seeds']['test']}"
-    )
+    if "imported" in metadata:
+        from mdann.measured import describe_import
+
+        print(f"{system['name']} ({parameters}) -> {out}: imported in {metadata['wall_seconds']:.1f} s")
+        print(describe_import(metadata))
+    else:
+        config = metadata["config"]
+        state = "reused (same system and protocol already on disk)" if reused else f"generated in {metadata['wall_seconds']:.1f} s"
+        print(f"{system['name']} ({parameters}) -> {out}: {state}")
+        print(
+            f"solver {config['solver']} rtol {config['rtol']:g} atol {config['atol']:g}, dt {config['dt']:g} s, "
+            f"seeds train {metadata['seeds']['train']} / test {metadata['seeds']['test']}"
+            + (f", noise σ = {config['noise']:g} on the training split" if config.get("noise") else "")
+        )
     header = f"{'split':<6}{'trajectories':>13}{'samples':>9}{'max rel. energy drift':>23}{'max |Φ|':>11}{'max |Φ̇|':>11}"
     print(header)
     for split, row in metadata["summary"].items():
@@ -323,6 +366,27 @@ def command_simulate(args: argparse.Namespace) -> int:
     with tqdm(total=total, desc=f"simulating {system.name}", unit="traj", disable=None, file=sys.stderr, leave=False) as bar:
         dataset, reused = ensure_dataset(system, config, args.out, overwrite=args.overwrite, progress=bar.update, max_memory=args.max_memory)
     _print_summary(dataset.metadata, args.out, reused=reused, as_json=args.json)
+    return 0
+
+
+def command_import(args: argparse.Namespace) -> int:
+    from mdann import _io
+    from mdann.data import load_dataset, save_dataset
+    from mdann.measured import import_trajectories
+    from mdann.systems import make_system, parse_assignments
+
+    system = make_system(args.system, parse_assignments(args.param))
+    if args.out.exists() and not args.out.is_dir():
+        raise ConfigurationError(f"{args.out} exists and is not a directory")
+    if (args.out / "dataset.json").exists() and not args.overwrite:
+        raise DatasetError(f"{args.out} already holds a dataset; choose another --out or pass --overwrite")
+    dataset = import_trajectories(
+        system, args.file, test_path=args.test, n_test=args.n_test, velocities=args.velocities, tolerance=args.tolerance
+    )
+    args.out.mkdir(parents=True, exist_ok=True)
+    with _io.DirectoryLock(args.out):
+        save_dataset(dataset, args.out)
+    _print_summary(load_dataset(args.out).metadata, args.out, reused=False, as_json=args.json)
     return 0
 
 
@@ -588,6 +652,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         runtime.interrupt_on_termination()
         handlers = {
             "simulate": command_simulate,
+            "import": command_import,
             "train": command_train,
             "evaluate": command_evaluate,
             "export": command_export,

@@ -37,13 +37,20 @@ FORMAT = "mdann-dataset"
 FORMAT_VERSION = 1
 SPLITS = ("train", "test")
 ARRAYS = ("t", "q", "v", "energy", "position_residual", "velocity_residual")
+EXACT_ARRAYS = ("q_exact", "v_exact")  # beside noisy states only
+NOISE_STREAM = 7  # the noise of seed s is drawn from numpy's Generator seeded with (s, NOISE_STREAM)
 TEST_SEED_OFFSET = 2  # Finzi et al.: train, validation and test seeds are s, s + 1, s + 2
 
 
 @dataclasses.dataclass(frozen=True)
 class DatasetConfig:
     """The data protocol (SPEC §3). Defaults: 100 train trajectories on [0, 5] s, 100 test on [0, 15] s,
-    output every 0.01 s, ground truth by Dopri8 at rtol 1e-10 / atol 1e-12."""
+    output every 0.01 s, ground truth by Dopri8 at rtol 1e-10 / atol 1e-12.
+
+    ``noise`` (not in the paper) is the standard deviation of Gaussian noise added to every recorded
+    position (m) and velocity (m/s) of the training split, drawn from ``seed``; the exact training
+    states are kept beside the noisy ones and the test split stays exact, so models learn from noisy
+    data and are scored against the true dynamics."""
 
     n_train: int = 100
     n_test: int = 100
@@ -55,6 +62,7 @@ class DatasetConfig:
     rtol: float = 1e-10
     atol: float = 1e-12
     max_steps: int = 1_000_000
+    noise: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("n_train", "n_test", "max_steps"):
@@ -67,6 +75,8 @@ class DatasetConfig:
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
                 raise ConfigurationError(f"{name.replace('_', '-')} must be positive and finite, got {value!r}")
+        if not isinstance(self.noise, (int, float)) or not math.isfinite(self.noise) or self.noise < 0:
+            raise ConfigurationError(f"noise must be a non-negative finite standard deviation, got {self.noise!r}")
         for name in ("t_train", "t_test"):
             self.samples(getattr(self, name))
         if self.solver not in SOLVERS:
@@ -91,12 +101,19 @@ class DatasetConfig:
         return {"train": self.seed, "test": self.seed + TEST_SEED_OFFSET}
 
     def to_json(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        """The protocol as the sidecar records it (``noise`` only when there is some, so that the
+        sidecars of noise-free datasets are those written before the option existed)."""
+        record = dataclasses.asdict(self)
+        if not self.noise:
+            del record["noise"]
+        return record
 
 
 @dataclasses.dataclass(frozen=True)
 class Trajectories:
-    """One split: ``q``, ``v`` of shape ``(trajectories, samples, bodies, dim)`` on the grid ``t``."""
+    """One split: ``q``, ``v`` of shape ``(trajectories, samples, bodies, dim)`` on the grid ``t``;
+    energies and constraint residuals are those of these states. A split with noise added
+    (:attr:`DatasetConfig.noise`) also holds the exact states, ``q_exact`` and ``v_exact``."""
 
     t: np.ndarray
     q: np.ndarray
@@ -104,17 +121,21 @@ class Trajectories:
     energy: np.ndarray
     position_residual: np.ndarray
     velocity_residual: np.ndarray
+    q_exact: np.ndarray | None = None
+    v_exact: np.ndarray | None = None
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {name: getattr(self, name) for name in ARRAYS}
+        names = ARRAYS + (EXACT_ARRAYS if self.q_exact is not None else ())
+        return {name: getattr(self, name) for name in names}
 
 
 @dataclasses.dataclass(frozen=True)
 class Dataset:
-    """A validated dataset: the system that produced it, its protocol, both splits and the sidecar."""
+    """A validated dataset: the system that produced it, its protocol (``None`` for trajectories
+    imported by :mod:`mdann.measured`, whose sidecar says where they came from), both splits and the sidecar."""
 
     system: AbstractBenchmarkSystem
-    config: DatasetConfig
+    config: DatasetConfig | None
     train: Trajectories
     test: Trajectories
     metadata: dict[str, Any]
@@ -138,7 +159,7 @@ def _state_checks(system: AbstractBenchmarkSystem, q: jax.Array, v: jax.Array, t
     return system.energy(q, v), phi, phi_dot
 
 
-def _residuals(system: AbstractBenchmarkSystem, q: np.ndarray, v: np.ndarray, t: np.ndarray):
+def energies_and_residuals(system: AbstractBenchmarkSystem, q: np.ndarray, v: np.ndarray, t: np.ndarray):
     """Energy and position and velocity constraint residuals at every saved state."""
     flat_q = jnp.asarray(q.reshape((-1,) + q.shape[-2:]))
     flat_v = jnp.asarray(v.reshape((-1,) + v.shape[-2:]))
@@ -209,8 +230,22 @@ def generate_split(
             progress(stop - start)
     q, v = np.concatenate(qs), np.concatenate(vs)
     grid = config.time_grid(t_end)
-    energy, phi, phi_dot = _residuals(system, q, v, grid)
+    energy, phi, phi_dot = energies_and_residuals(system, q, v, grid)
     return Trajectories(t=grid, q=q, v=v, energy=energy, position_residual=phi, velocity_residual=phi_dot)
+
+
+def with_noise(system: AbstractBenchmarkSystem, split: Trajectories, config: DatasetConfig) -> Trajectories:
+    """``split`` with Gaussian noise of standard deviation ``config.noise`` on every position and
+    velocity (numpy's PCG64, seeded by ``(config.seed, NOISE_STREAM)``: the same bits on every
+    machine), the exact states kept; unchanged without noise."""
+    if not config.noise:
+        return split
+    generator = np.random.default_rng((config.seed, NOISE_STREAM))
+    q = split.q + config.noise * generator.standard_normal(split.q.shape)
+    v = split.v + config.noise * generator.standard_normal(split.v.shape)
+    energy, phi, phi_dot = energies_and_residuals(system, q, v, split.t)
+    return Trajectories(t=split.t, q=q, v=v, energy=energy, position_residual=phi, velocity_residual=phi_dot,
+                        q_exact=split.q, v_exact=split.v)
 
 
 def summarize(system: AbstractBenchmarkSystem, split: Trajectories) -> dict[str, float]:
@@ -272,7 +307,7 @@ def generate_dataset(
     seeds = config.seeds()
     segment_steps = math.gcd(config.samples(config.t_train) - 1, config.samples(config.t_test) - 1)
     common = dict(segment_steps=segment_steps, chunk=chunk, progress=progress)
-    train = generate_split(system, config.n_train, config.t_train, seeds["train"], config, **common)
+    train = with_noise(system, generate_split(system, config.n_train, config.t_train, seeds["train"], config, **common), config)
     test = generate_split(system, config.n_test, config.t_test, seeds["test"], config, **common)
     metadata = {
         "format": FORMAT,
@@ -333,21 +368,24 @@ def read_sidecar(directory: str | Path) -> dict[str, Any]:
         raise DatasetError(f"{sidecar} is not an mdann dataset sidecar")
     if metadata.get("format_version") != FORMAT_VERSION:
         raise DatasetError(f"{sidecar} has format version {metadata.get('format_version')}, expected {FORMAT_VERSION}")
-    for key in ("system", "config", "splits"):
+    for key in ("system", "splits") + (() if "imported" in metadata else ("config",)):
         if key not in metadata:
             raise DatasetError(f"{sidecar} lacks the {key!r} entry")
     return metadata
 
 
-def _load_split(root: Path, split: str, entry: dict[str, Any], config: DatasetConfig, t_end: float) -> Trajectories:
+def _load_split(root: Path, split: str, entry: dict[str, Any], config: DatasetConfig | None) -> Trajectories:
+    """One split's arrays, checked against the sidecar's entry (hash, shapes, dtypes, finiteness) and
+    the protocol's time grid, or, for an imported dataset, against an increasing grid."""
     path = root / entry["file"]
     if not path.is_file():
         raise DatasetError(f"{path} is missing")
     if _io.sha256_file(path) != entry["sha256"]:
         raise DatasetError(f"{path} does not match its sidecar (SHA-256 differs): the file is truncated, corrupt or was replaced")
+    noisy = config is not None and bool(config.noise) and split == "train"
     try:
         with np.load(path, allow_pickle=False) as archive:
-            arrays = {name: archive[name] for name in ARRAYS}
+            arrays = {name: archive[name] for name in ARRAYS + (EXACT_ARRAYS if noisy else ())}
     except (zipfile.BadZipFile, OSError, ValueError, KeyError) as error:
         raise DatasetError(f"{path} cannot be read as a dataset split ({error})") from None
     n, samples, bodies, dim, constraints = (
@@ -360,7 +398,7 @@ def _load_split(root: Path, split: str, entry: dict[str, Any], config: DatasetCo
         "energy": (n, samples),
         "position_residual": (n, samples, constraints),
         "velocity_residual": (n, samples, constraints),
-    }
+    } | ({name: (n, samples, bodies, dim) for name in EXACT_ARRAYS} if noisy else {})
     for name, shape in expected.items():
         if arrays[name].shape != shape:
             raise DatasetError(f"{path}: array {name!r} has shape {arrays[name].shape}, the sidecar says {shape}")
@@ -368,6 +406,11 @@ def _load_split(root: Path, split: str, entry: dict[str, Any], config: DatasetCo
             raise DatasetError(f"{path}: array {name!r} is {arrays[name].dtype}, expected float64")
         if not np.all(np.isfinite(arrays[name])):
             raise DatasetError(f"{path}: array {name!r} contains NaN or infinity")
+    if config is None:
+        if np.any(np.diff(arrays["t"]) <= 0):
+            raise DatasetError(f"{path}: the time grid is not increasing")
+        return Trajectories(**arrays)
+    t_end = getattr(config, f"t_{split}")
     grid = config.time_grid(t_end)
     if n != getattr(config, f"n_{split}"):
         raise DatasetError(f"{path} holds {n} trajectories, the sidecar's config says n_{split} = {getattr(config, f'n_{split}')}")
@@ -387,7 +430,7 @@ differ from the residual arrays stored beside them (the same function wrote both
 def _check_residuals(system: AbstractBenchmarkSystem, path: Path, split: Trajectories) -> None:
     """Refuse a split whose states do not have the constraint residuals recorded beside them (states
     moved off the constraint manifold after generation)."""
-    _, phi, phi_dot = _residuals(system, split.q, split.v, split.t)
+    _, phi, phi_dot = energies_and_residuals(system, split.q, split.v, split.t)
     for name, recomputed, stored in (("Φ(q)", phi, split.position_residual), ("Φ̇(q, v)", phi_dot, split.velocity_residual)):
         worst = np.abs(recomputed - stored)
         if worst.max(initial=0.0) > RESIDUAL_TOLERANCE:
@@ -467,7 +510,7 @@ def load_dataset(directory: str | Path) -> Dataset:
     root = Path(directory)
     metadata = read_sidecar(root)
     try:
-        config = DatasetConfig(**metadata["config"])
+        config = None if "imported" in metadata else DatasetConfig(**metadata["config"])
         system = system_from_record(metadata["system"])
     except (TypeError, KeyError, ConfigurationError) as error:
         raise DatasetError(f"{root / 'dataset.json'} describes an invalid system or config ({error})") from None
@@ -477,7 +520,7 @@ def load_dataset(directory: str | Path) -> Dataset:
         entry = metadata["splits"].get(split)
         if not isinstance(entry, dict):
             raise DatasetError(f"{root / 'dataset.json'} lacks the {split!r} split")
-        trajectories = _load_split(root, split, entry, config, getattr(config, f"t_{split}"))
+        trajectories = _load_split(root, split, entry, config)
         if trajectories.q.shape[2:] != (bodies, system.dim):
             raise DatasetError(
                 f"{root}: the {split} arrays have bodies and dimension {trajectories.q.shape[2:]}, "

@@ -41,6 +41,8 @@ from mdann.runs import (
 
 MODEL_ORDER = MODEL_NAMES  # the order of the tables' rows
 STIFFNESS_MASSES = (100.0, 200.0, 300.0, 400.0)
+NOISE = "noise"  # a sweep over this parameter varies the training data's noise, not the system
+NOISE_LEVELS = (0.0, 0.001, 0.01, 0.03)  # σ of the noise study, in m and m/s
 
 
 @dataclasses.dataclass(frozen=True)
@@ -352,7 +354,8 @@ class MethodTable(AbstractExperiment):
 class ParameterSweep(AbstractExperiment):
     """Every method on ``system`` at each of ``values`` of its parameter ``parameter`` (the others at
     ``fixed``); the stiffness sweep of Figure 7 is the double pendulum over m2. Results are keyed by
-    the value as ``f"{value:g}"``."""
+    the value as ``f"{value:g}"``. The parameter ``noise`` is the training data's
+    (:attr:`mdann.runs.Setting.noise`), not the system's."""
 
     system: str
     parameter: str
@@ -363,10 +366,15 @@ class ParameterSweep(AbstractExperiment):
 
     @property
     def settings(self) -> tuple[Setting, ...]:
+        if self.parameter == NOISE:
+            return tuple(Setting(self.system, self.fixed, noise=value) for value in self.values)
         return tuple(Setting(self.system, (*self.fixed, (self.parameter, value))) for value in self.values)
 
+    def _parameter(self, setting: Setting) -> float:
+        return setting.noise if self.parameter == NOISE else dict(setting.parameters)[self.parameter]
+
     def _key(self, setting: Setting) -> str:
-        return f"{dict(setting.parameters)[self.parameter]:g}"
+        return f"{self._parameter(setting):g}"
 
     def collect(self, layout, carried):
         table: dict[str, Any] = {}
@@ -377,11 +385,11 @@ class ParameterSweep(AbstractExperiment):
                 if entry is None:
                     continue
                 table.setdefault(model, {})[self._key(setting)] = entry
-                value = dict(setting.parameters)[self.parameter]
+                value = self._parameter(setting)
                 boxes.setdefault(model, {})[value] = carried_means(entry) if entry.get("carried") else box_values(layout.run(setting, model))
         for setting in self.settings:
             if boxes and floor_entry(layout, setting) is not None:
-                boxes.setdefault(FLOOR, {})[dict(setting.parameters)[self.parameter]] = box_values(layout.floor(setting))
+                boxes.setdefault(FLOOR, {})[self._parameter(setting)] = box_values(layout.floor(setting))
         return table, boxes
 
     def floor(self, layout):
@@ -557,6 +565,9 @@ EXPERIMENTS: dict[str, AbstractExperiment] = {
         MastDeployment("table3", "Table 3: scissor mast deployment at 0.3 m/s", reported=paper.TABLE_3),
         ParameterSweep("coupling", "Coupling sweep (not in the paper): coupled pendulum, spring constant k = 2.5, 10, 40 N/m",
                        system="coupled-pendulum", parameter="k", values=(2.5, 10.0, 40.0), unit="N/m"),
+        ParameterSweep(NOISE, "Noise study (not in the paper): double pendulum m2 = 100, Gaussian noise of σ on the training "
+                       "positions (m) and velocities (m/s), scored on exact test trajectories", system="double-pendulum",
+                       parameter=NOISE, values=NOISE_LEVELS, unit="m, m/s", fixed=(("m2", 100.0),)),
     )
 }
 ALL = ("table1", "table2", "stiffness", "table3")  # the paper's experiments: what `all` runs

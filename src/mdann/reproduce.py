@@ -114,10 +114,10 @@ class TrainingTask:
         )
 
 
-def _dataset_config(preset: Preset):
+def _dataset_config(preset: Preset, setting: Setting):
     from mdann.data import DatasetConfig
 
-    return DatasetConfig(n_train=preset.n_train, n_test=preset.n_test, t_test=preset.t_test)
+    return DatasetConfig(n_train=preset.n_train, n_test=preset.n_test, t_test=preset.t_test, noise=setting.noise)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -169,7 +169,7 @@ def prepare_setting(setting: Setting, preset: Preset, directory: str, batch: int
 
     started = time.perf_counter()
     system = make_system(setting.system, dict(setting.parameters))
-    dataset, reused = ensure_dataset(system, _dataset_config(preset), directory)
+    dataset, reused = ensure_dataset(system, _dataset_config(preset, setting), directory)
     for name in preset.evaluations:
         evaluation_floor(dataset, Path(directory) / FLOOR_DIRECTORY, integrator=EVALUATIONS[name].integrator)
     record_path = Path(directory) / INTEGRATOR_FILE

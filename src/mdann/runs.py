@@ -26,15 +26,18 @@ NOTES_FILE = "notes.md"
 
 @dataclasses.dataclass(frozen=True)
 class Setting:
-    """One benchmark system with fixed parameters: one dataset, one training per method. Its ``key``
-    names its directories."""
+    """One benchmark system with fixed parameters, and the noise on its training data
+    (:attr:`mdann.data.DatasetConfig.noise`): one dataset, one training per method. Its ``key`` names
+    its directories."""
 
     system: str
     parameters: tuple[tuple[str, float], ...] = ()
+    noise: float = 0.0
 
     @property
     def key(self) -> str:
-        return "-".join([self.system] + [f"{name}={value:g}" for name, value in self.parameters])
+        noise = [f"noise={self.noise:g}"] if self.noise else []
+        return "-".join([self.system] + [f"{name}={value:g}" for name, value in self.parameters] + noise)
 
 
 @dataclasses.dataclass(frozen=True)

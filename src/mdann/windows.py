@@ -66,6 +66,15 @@ def make_windows(q: np.ndarray, v: np.ndarray, t: np.ndarray, length: int) -> Wi
     return Windows(q=q[:, :used].reshape(shape), v=v[:, :used].reshape(shape), times=t[:length] - t[0])
 
 
+def exact_windows(dataset: Dataset, windows: Windows) -> Windows:
+    """``windows`` as cut from the exact training states where noise was added to them (``windows``
+    itself otherwise)."""
+    train = dataset.train
+    if train.q_exact is None:
+        return windows
+    return make_windows(train.q_exact, train.v_exact, train.t, windows.q.shape[1])
+
+
 def loss_scales(q: np.ndarray, v: np.ndarray, kind: str) -> tuple[np.ndarray, np.ndarray]:
     """Per-component standard deviations of positions and velocities (``"std"``), or ones (``"none"``)."""
     if kind == "none":
@@ -121,6 +130,7 @@ def required_substep_levels(dataset: Dataset, windows: Windows, integrator: Inte
     training default) reach at most ``integrator.window_tolerance``; the largest choice where none does."""
     key = ("per-window", dataset.fingerprint, windows.count, windows.q.shape[1], integrator.substeps, integrator.window_tolerance)
     if key not in _difficulty_cache:
+        windows = exact_windows(dataset, windows)
         model = true_dynamics(dataset.system)
         times = jnp.asarray(windows.times)
         scales = [jnp.asarray(s) for s in loss_scales(dataset.train.q, dataset.train.v, "std")]
@@ -160,7 +170,9 @@ def order_by_difficulty(index: np.ndarray, difficulty: np.ndarray | None) -> np.
 def integrator_floor(dataset: Dataset, windows: Windows, integrator: Integrator, scales, *, chunk: int = 200) -> dict[str, float]:
     """The loss of the *true* dynamics pushed through ``integrator`` on every window (float64), in
     random batches of ``chunk`` ordered as in training: the best a training run with this
-    integrator can do."""
+    integrator can do. On noisy data the windows of the exact states are used, so that the floor
+    measures the integrator, not the noise."""
+    windows = exact_windows(dataset, windows)
     model = true_dynamics(dataset.system)
     times = jnp.asarray(windows.times)
     difficulty = window_difficulty(dataset, windows, integrator)
@@ -218,7 +230,7 @@ def choose_integrator(
 
 
 __all__ = [
-    "AUTO_CANDIDATES", "DIFFICULTY_GROUPS", "DOPRI5_DEFAULT", "PER_WINDOW_DEFAULT", "Windows", "choose_integrator", "group_levels",
+    "AUTO_CANDIDATES", "DIFFICULTY_GROUPS", "DOPRI5_DEFAULT", "PER_WINDOW_DEFAULT", "Windows", "choose_integrator", "exact_windows", "group_levels",
     "integrator_floor", "loss_scales", "make_windows", "order_by_difficulty", "window_difficulty", "window_losses",
     "windows_per_trajectory",
 ]
