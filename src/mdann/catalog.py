@@ -12,7 +12,7 @@ SYSTEM_NAMES = ("double-pendulum", "coupled-pendulum", "chain-pendulum")
 MODEL_NAMES = ("node", "mechanics-nn", "clnn", "mdann")
 SOLVER_NAMES = ("dopri8", "dopri5", "tsit5", "bosh3", "kvaerno5")
 # How a trained model can be scored (mdann.metrics.EVALUATIONS gives each its solver and files):
-# first SPEC's solver, whose results are the tables' own; every other one is reported beside it
+# first the protocol's solver, whose results are the tables' own; every other one is reported beside it
 # under its name (results.json's entries, report.md's extra tables, the console's extra column).
 EVALUATION_NAMES = ("spec", "tight")
 PRIMARY_EVALUATION = EVALUATION_NAMES[0]

@@ -194,7 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     evaluate.add_argument(
         "--tight", action="store_true",
-        help="roll out with dopri5 at rtol 1e-9 / atol 1e-12 instead of SPEC's 1e-6 / 1e-9 (written to metrics_tight.json)",
+        help="roll out with dopri5 at rtol 1e-9 / atol 1e-12 instead of the protocol's 1e-6 / 1e-9 (written to metrics_tight.json)",
     )
 
     export = commands.add_parser(

@@ -36,7 +36,7 @@ class TrainConfig:
     chosen (its floor measured) on the longest windows.
 
     ``mass_lr_factor`` gives a constrained model's mass parameters their own learning rate,
-    ``mass_lr_factor × lr`` (1: the same as every other parameter, as in SPEC).
+    ``mass_lr_factor × lr`` (1: the same as every other parameter, as in the paper protocol).
     """
 
     model: str

@@ -1,4 +1,4 @@
-"""Control of the scissor mast's deployment (paper §4.3, MAST.md §5–8).
+"""Control of the scissor mast's deployment (paper §4.3; the Systems page of the documentation).
 
 :func:`exact_inverse_dynamics` prescribes the top level's ascent as a time-dependent *driving
 constraint*, integrates the now fully determined DAE on the shared dynamics core until the scissor
@@ -169,12 +169,12 @@ def exact_inverse_dynamics(
     """The pull ``u(t)`` that makes the top level rise at ``mast.speed`` from the folded state to
     full extension, by inverse dynamics through the KKT system (see the module docstring).
 
-    ``dt`` is the output spacing (0.1 s, as in MAST.md §7); the deployment ends at the event, located
+    ``dt`` is the output spacing (0.1 s); the deployment ends at the event, located
     to solver tolerance, whose state is the last sample.
     Default: Dopri8 at rtol 1e-12 / atol 1e-14 without stabilization. With the driving constraint the
     motion is smooth and fully determined, the solver takes a few dozen steps, and the drift stays
-    below 1e-10 on every row; Baumgarte stabilization (``stabilization=Baumgarte(5, 5)``, MAST.md's
-    choice) makes the equations stiffer and needs ten times the steps for the same accuracy.
+    below 1e-10 on every row; Baumgarte stabilization (``stabilization=Baumgarte(5, 5)``, the first
+    reconstruction's choice) makes the equations stiffer and needs ten times the steps for the same accuracy.
     """
     require_float64("mast inverse dynamics")
     if not (dt > 0 and np.isfinite(dt)):

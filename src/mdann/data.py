@@ -44,7 +44,7 @@ TEST_SEED_OFFSET = 2  # Finzi et al.: train, validation and test seeds are s, s 
 
 @dataclasses.dataclass(frozen=True)
 class DatasetConfig:
-    """The data protocol (SPEC §3). Defaults: 100 train trajectories on [0, 5] s, 100 test on [0, 15] s,
+    """The data protocol (docs/method.md). Defaults: 100 train trajectories on [0, 5] s, 100 test on [0, 15] s,
     output every 0.01 s, ground truth by Dopri8 at rtol 1e-10 / atol 1e-12.
 
     ``noise`` (not in the paper) is the standard deviation of Gaussian noise added to every recorded

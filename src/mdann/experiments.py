@@ -69,7 +69,7 @@ PRESETS = {
     ),
     "quick": Preset("quick", "the paper's data, 400 optimizer steps (minutes per experiment)", 100, 100, 400, control_steps=(300, 800)),
     "paper": Preset(
-        "paper", "the full SPEC protocol: 100 / 100 trajectories, 8000 steps of 200 windows", 100, 100, 8000, evaluations=("spec", "tight"),
+        "paper", "the full paper protocol: 100 / 100 trajectories, 8000 steps of 200 windows", 100, 100, 8000, evaluations=("spec", "tight"),
     ),
 }
 
@@ -107,7 +107,7 @@ def _ratio(ours: dict[str, float] | None, theirs: dict[str, float] | None) -> st
 def _evaluation_heading(name: str, entries: list[dict[str, Any]]) -> str:
     """The heading of the tables of the extra evaluation ``name`` over ``entries`` (which hold it)."""
     integrator = next(entry[name].get("integrator", f"the {name} solver") for entry in entries)
-    return f"Evaluated again with {integrator} (not SPEC's solver; the paper preset only), mean ± std over test trajectories:"
+    return f"Evaluated again with {integrator} (not the protocol's solver; the paper preset only), mean ± std over test trajectories:"
 
 
 def _label(model: str, entry: dict[str, Any]) -> str:
@@ -115,7 +115,7 @@ def _label(model: str, entry: dict[str, Any]) -> str:
 
 
 def _extra_evaluation_tables(table: dict[str, Any], floor: dict[str, Any]) -> list[str]:
-    """For each evaluation beside SPEC's (:data:`mdann.catalog.EXTRA_EVALUATIONS`), the methods' and
+    """For each evaluation beside the protocol's (:data:`mdann.catalog.EXTRA_EVALUATIONS`), the methods' and
     the exact dynamics' errors with it, where evaluated."""
     lines: list[str] = []
     for name in EXTRA_EVALUATIONS:
@@ -526,10 +526,10 @@ class MastDeployment(AbstractExperiment):
         lines += [
             "",
             "Exact: inverse dynamics with the driving constraint (u from its multiplier; the last column compares it "
-            "with the closed form of MAST.md §5). Learned: u_θ(t), a multiscale network trained through the DAE by "
+            "with its closed form from the power balance). Learned: u_θ(t), a multiscale network trained through the DAE by "
             "Adam then L-BFGS, deployed forward without the driving constraint (the last column compares it with the "
             "exact u). Violations are max-abs over all 19n + 10 rows. The paper's deployment time for n = 5 (15.88 s) "
-            "does not follow from its stated geometry (MAST.md §6); ours is the analytic 14.2256 s.",
+            "does not follow from its stated geometry (rods at 10° to the horizontal give 14.23 s); ours is the analytic 14.2256 s.",
             "",
         ]
         lines += [f"![{file}](figures/{file})" for file in files]

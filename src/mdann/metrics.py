@@ -1,4 +1,4 @@
-"""Evaluation (SPEC §6): roll every test trajectory out from its true initial state and score it.
+"""Evaluation (docs/method.md): roll every test trajectory out from its true initial state and score it.
 
 Primary metrics per trajectory ``j`` over ``t_1..t_K`` (``t = 0`` excluded):
 ``MSE_q^j = mean_k mean_entries |x̂ − x|²`` and ``MSE_E^j = mean_k (E(x̂, v̂) − E(x, v))²`` with the
@@ -29,7 +29,7 @@ from mdann.rollout import Dopri5, Integrator, RK4, rollout_batch
 from mdann.simulate import require_float64
 
 EVALUATION_INTEGRATOR = Dopri5(rtol=1e-6, atol=1e-9, max_steps=100_000)
-# Not in SPEC: on the stiff double pendulum the SPEC solver's own energy drift is as large as a good
+# Not in the paper's protocol: on the stiff double pendulum the protocol solver's own energy drift is as large as a good
 # model's error (the exact dynamics through it: MSE_E 36 J² at m2 = 100), so the paper preset also
 # evaluates with this one (the exact dynamics: 1.3e-5 J²).
 TIGHT_EVALUATION_INTEGRATOR = Dopri5(rtol=1e-9, atol=1e-12, max_steps=400_000)
@@ -56,7 +56,7 @@ class RolloutStatus(enum.IntEnum):
 
 def predict(model: Any, q0: np.ndarray, v0: np.ndarray, ts: np.ndarray, *, chunk: int = 25, integrator: Integrator = EVALUATION_INTEGRATOR):
     """Float64 rollouts of ``model`` from each initial state; returns ``(q, v, status)`` where status
-    holds a :class:`RolloutStatus` per state (solved by ``integrator``, by default SPEC's dopri5; RK4
+    holds a :class:`RolloutStatus` per state (solved by ``integrator``, by default the protocol's dopri5; RK4
     fallback; failed). The
     states are solved ``chunk`` at a time (fewer when there are fewer), the last chunk padded so that
     one compiled program serves all."""
@@ -278,7 +278,7 @@ def evaluate_run(
 ) -> Metrics:
     """Evaluate the last checkpoint of run directory ``run`` on ``dataset`` (:func:`evaluate_model`)
     and write its metrics and curves (of the first seed) into it: ``metrics.json`` and
-    ``curves.npz`` for SPEC's solver, ``metrics_tight.json`` and ``curves_tight.npz`` for
+    ``curves.npz`` for the protocol's solver, ``metrics_tight.json`` and ``curves_tight.npz`` for
     :data:`TIGHT_EVALUATION_INTEGRATOR`. The metrics name the run ``recorded_as`` when given (where
     the run lives for whoever asked, when it is evaluated elsewhere: a Ray task's scratch copy)."""
     run = Path(run)

@@ -1,7 +1,7 @@
-"""The seed paper's reported numbers (Huang & Ding 2024; SPEC §7), printed beside ours.
+"""The seed paper's reported numbers (Huang & Ding 2024, Tables 1–3), printed beside ours.
 
 Each entry is ``(mean, std)`` where ``±`` is read as the spread over the 100 test trajectories
-(SPEC A18). Nothing here is used in a computation: these are the values we compare against.
+(our reading; the paper does not say). Nothing here is used in a computation: these are the values we compare against.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ TABLE_1 = {  # coupled pendulum, m1 = 100, m2 = m3 = 1, k = 10
     "node": {"mse_q": (2.353e-01, 1.063e-01), "mse_e": (6.922e02, 6.891e02)},
     "mechanics-nn": {"mse_q": (4.727e-02, 7.575e-03), "mse_e": (1.306e01, 8.625e00)},
     "clnn": {"mse_q": (4.343e-02, 8.331e-03), "mse_e": (2.490e00, 1.426e00)},
-    # the body text gives 2.590e-3 for MDANN's MSE_E; the table (used here) 2.590e-2 (SPEC A19)
+    # the body text gives 2.590e-3 for MDANN's MSE_E; the table (used here) 2.590e-2
     "mdann": {"mse_q": (3.214e-02, 1.132e-02), "mse_e": (2.590e-02, 1.366e-02)},
 }
 

@@ -101,7 +101,7 @@ def markdown(results: dict[str, Any], names: list[str], context: dict[str, Any],
         f"- Evaluation: every test trajectory rolled out from its true initial state with {E.method} (rtol {short_number(E.rtol)}, "
         f"atol {short_number(E.atol)}) "
         "in float64; MSE_q = mean over time (t > 0), bodies and axes of the squared position error; MSE_E = mean over time "
-        "of the squared error of the *true* energy; ± is the std over test trajectories (SPEC A18).",
+        "of the squared error of the *true* energy; ± is the std over test trajectories (our reading of the paper's ±).",
         "- Training s/step: the median over its logged 10-step intervals, and the mean (its wall time over all sittings, "
         "from its history, divided by its steps; it includes compilation and any time the run was paused), on whatever else "
         "the machine was doing (two trainings at once, one per core); a record of this run, not a benchmark "

@@ -1,4 +1,4 @@
-"""The paper's experiments in one call: datasets, trainings, evaluations, report (SPEC §3, §5–7).
+"""The paper's experiments in one call: datasets, trainings, evaluations, report (docs/reproduction.md).
 
 ``reproduce(["table2"], "quick", out)`` lays out ``out`` as::
 
@@ -207,7 +207,7 @@ def _checkpoint_step(run: Path) -> int | None:
 
 
 def training_config(task: TrainingTask):
-    """The :class:`~mdann.train.TrainConfig` of a task: SPEC §5 defaults with the preset's budget."""
+    """The :class:`~mdann.train.TrainConfig` of a task: the protocol's defaults with the preset's budget."""
     from mdann.train import TrainConfig
 
     return TrainConfig(

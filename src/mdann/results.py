@@ -45,7 +45,7 @@ KEY_ORDER = (
 
 @dataclasses.dataclass(frozen=True)
 class Metrics:
-    """A model's scores on the test split of a dataset (SPEC §6): the table's errors over the full
+    """A model's scores on the test split of a dataset (docs/method.md): the table's errors over the full
     horizon and its first 5 s (mean ± std over trajectories), the constraint violation, how many
     rollouts fell back to RK4 or failed, and the evaluation solver; ``details`` holds the rest
     (per-trajectory values, other readings of Eq. 14, learned masses, per-seed entries), keyed as in

@@ -214,7 +214,7 @@ class AdaptiveIntegrator(Integrator):
 
 @dataclasses.dataclass(frozen=True)
 class Dopri5(AdaptiveIntegrator):
-    """Dormand–Prince 5(4): SPEC's evaluation solver and the adaptive training default."""
+    """Dormand–Prince 5(4): the protocol's evaluation solver and the adaptive training default."""
 
     method: ClassVar[str] = "dopri5"
     solver: ClassVar[Callable[[], diffrax.AbstractAdaptiveSolver]] = diffrax.Dopri5

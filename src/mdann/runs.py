@@ -185,7 +185,7 @@ EXTRA_EVALUATION_KEYS = ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s", "fallback_rol
 
 
 def extra_evaluation_entries(directory: Path) -> dict[str, dict[str, Any]]:
-    """The main errors of each evaluation beside SPEC's (:data:`mdann.catalog.EXTRA_EVALUATIONS`)
+    """The main errors of each evaluation beside the protocol's (:data:`mdann.catalog.EXTRA_EVALUATIONS`)
     that ``directory`` holds, keyed by its name (``{"tight": {...}}``)."""
     entries = {}
     for name in EXTRA_EVALUATIONS:

@@ -244,14 +244,19 @@ def simulate(
 
     Args:
         system: any mechanical system (``MechanicalSystem``, ``mdann.systems.DoublePendulum(...)``, ...).
-        q0, v0: initial positions and velocities, ``(bodies, dim)`` or a batch ``(B, bodies, dim)``;
-            they must satisfy ``Φ = 0`` and ``Φ̇ = 0`` to ``initial_tolerance`` (mdann refuses, it does
-            not project silently: use :func:`mdann.project_to_constraints`); ``None`` skips the check
-            (to continue from the end of an earlier solve, which has drifted at solver tolerance).
+        q0: initial positions, ``(bodies, dim)`` or a batch ``(B, bodies, dim)``.
+        v0: initial velocities, of ``q0``'s shape.
+        initial_tolerance: how far ``(q0, v0)`` may be from ``Φ = 0`` and ``Φ̇ = 0`` (mdann refuses
+            such a state, it does not project silently: use :func:`mdann.project_to_constraints`);
+            ``None`` skips the check (to continue from the end of an earlier solve, which has drifted
+            at solver tolerance).
         ts: strictly increasing output times; integration runs from ``ts[0]`` to ``ts[-1]``.
         solver: a Diffrax solver or a name from :data:`SOLVERS`; default 8th-order Dormand–Prince.
-        rtol, atol: tolerances of the PID step-size controller (ignored by fixed-step solvers, which
-            step by ``dt0``). Defaults are the ground-truth tolerances 1e-10 / 1e-12.
+        rtol: relative tolerance of the PID step-size controller (ignored by fixed-step solvers,
+            which step by ``dt0``); default the ground truth's 1e-10.
+        atol: its absolute tolerance; default 1e-12.
+        max_steps: the solver's step budget per trajectory.
+        dt0: the first (or, for fixed-step solvers, every) step; default chosen by the solver.
         kkt: the KKT solver, or ``"auto"``: Schur complement, or an independent row subset when the
             constraint Jacobian at the first state is rank-deficient (redundant constraints).
         stabilization: optional :class:`~mdann.mechanics.Baumgarte` stabilization.

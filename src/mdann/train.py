@@ -1,4 +1,4 @@
-"""Training (SPEC §5): an MSE on (q, v) over windows of the training trajectories (:mod:`mdann.windows`,
+"""Training (docs/method.md): an MSE on (q, v) over windows of the training trajectories (:mod:`mdann.windows`,
 which also chooses the integrator by its floor), AdamW with cosine decay and clipping, the compiled
 step, atomic checkpoints and exact resume.
 

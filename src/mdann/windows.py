@@ -1,4 +1,4 @@
-"""Training windows and what a training integrator needs of them (SPEC §5): all non-overlapping
+"""Training windows and what a training integrator needs of them (docs/method.md): all non-overlapping
 windows of the training trajectories, the loss scales, the window loss, each window's difficulty
 (how hard its true dynamics are to integrate), and the integrator floor — the loss of the *true*
 dynamics pushed through a candidate integrator — by which the training integrator is chosen, once

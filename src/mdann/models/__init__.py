@@ -55,7 +55,7 @@ def build_mechanics_nn(system, dim, *, key, dtype, normalization=None, width: in
 
 
 MASS_KINDS = {
-    "learned": "per-body masses exp(s_i), all trained (SPEC)",
+    "learned": "per-body masses exp(s_i), all trained (the paper protocol)",
     "ratios": "the true mass ratios (from the dataset's system), one trained overall scale",
     "fixed": "the true masses, not trained",
 }

@@ -1,4 +1,4 @@
-"""The unconstrained baselines: Neural ODE and MechanicsNN (SPEC §4.1–4.2), on the Cartesian state."""
+"""The unconstrained baselines: Neural ODE and MechanicsNN (docs/method.md), on the Cartesian state."""
 
 from __future__ import annotations
 

@@ -1,7 +1,6 @@
 """CLNN and MDANN: learned constant mass and potential, known constraints, and the shared dynamics core.
 
-Both are :class:`ConstrainedLagrangian` models; they differ only in the potential network (SPEC §4.3,
-§4.4). Accelerations come from :func:`mdann.mechanics.accelerations`, the same KKT solve that
+Both are :class:`ConstrainedLagrangian` models; they differ only in the potential network (docs/method.md). Accelerations come from :func:`mdann.mechanics.accelerations`, the same KKT solve that
 produces the ground truth.
 """
 
@@ -102,7 +101,7 @@ class MLPPotential(eqx.Module):
 
 
 class MultiscaleModularPotential(eqx.Module):
-    """MDANN's potential (paper Eq. 10–11, SPEC §4.4.2)::
+    """MDANN's potential (paper Eq. 10–11; docs/method.md)::
 
         V(x) = Σ_i c_i Σ_k U_k(α_k x̃_i) + Σ_{i<j} c_ij Σ_k ½ [W_k(α_k x̃_i, α_k x̃_j) + W_k(α_k x̃_j, α_k x̃_i)]
 

@@ -1,4 +1,4 @@
-"""The scissor-type deployable mast of the seed paper (§4.3), as reconstructed in ../shared/MAST.md.
+"""The scissor-type deployable mast of the seed paper (§4.3), as reconstructed on the documentation's Systems page.
 
 ``n`` units stacked on ``n + 1`` square levels of 4 corner nodes (``4n + 4`` nodes, ``12n + 12``
 Cartesian coordinates). Each side face of a unit carries a scissor pair of rods of length ``L``
@@ -60,11 +60,14 @@ def _positive(name: str, value: Any) -> np.ndarray:
 
 
 class ScissorMast(AbstractMechanicalSystem):
-    """The scissor mast with ``units`` units (MAST.md §1–5).
+    """The scissor mast with ``units`` units (the paper's §4.3; geometry, constraints and masses as on
+    the documentation's Systems page).
 
     Args:
         units: number of scissor units ``n`` (levels ``0..n``).
-        rod_length, density, area: rod length ``L`` (m), density ``ρ`` (kg/m³) and section ``A`` (m²).
+        rod_length: rod length ``L`` (m).
+        density: rod density ``ρ`` (kg/m³).
+        area: rod section ``A`` (m²).
         load: the force ``r`` (N) pushing each top corner down.
         theta0_degrees: initial rod angle to the horizontal (10°).
         speed: prescribed ascent of the top level (m/s), for the driving constraint and the target.
@@ -155,7 +158,7 @@ class ScissorMast(AbstractMechanicalSystem):
         return 19 * self.units + 10
 
     def mechanism_constraints(self, q: Float[Array, "nodes 3"]) -> Float[Array, " rows"]:
-        """The 19n + 10 rows of MAST.md §2: rods (8n), base plane (4), base diagonals (4),
+        """The 19n + 10 rows: rods (8n), base plane (4), base diagonals (4),
         actuator synchronization (2), then per unit scissor pivots (8) and level plane (3)."""
         starts, ends = rod_nodes(self.units)
         rods = q[ends] - q[starts]
@@ -257,7 +260,7 @@ class ScissorMast(AbstractMechanicalSystem):
         return jnp.arcsin(jnp.sin(self.theta0) + self.speed * t / (self.units * self.rod_length))
 
     def closed_form_control(self, t: Array) -> Array:
-        """The exact pull of the prescribed deployment with lumped masses (MAST.md §5, power balance):
+        """The exact pull of the prescribed deployment with lumped masses (power balance):
         ``u = √2 r n cot θ + √2 ρ A v² / (n cos³ θ)``."""
         theta = self.angle_at(t)
         static = math.sqrt(2.0) * self.load * self.units / jnp.tan(theta)

@@ -1,4 +1,4 @@
-"""Pendulum benchmarks with exact ground truth (SPEC §2): chain, double and coupled pendulums.
+"""Pendulum benchmarks with exact ground truth (docs/systems.md): chain, double and coupled pendulums.
 
 All are point masses in Cartesian coordinates with squared-distance constraints; the vertical axis is
 the last coordinate and gravity points down it. Each system carries its initial-condition sampler
