@@ -56,6 +56,27 @@ def test_a_sweep_of_the_coupled_pendulums_spring_constant_is_one_experiment_inst
     assert printed[2].startswith("MSE_E (J²) by k") and printed[3].startswith("5 ") and printed[4].startswith("20 ")
 
 
+def test_the_noise_study_trains_its_two_methods_on_noisy_data_and_reports_only_them(tmp_path, monkeypatch):
+    """A sweep over the training data's noise: one dataset per σ (σ = 0 is Table 2's setting, shared),
+    each recording its σ; only CLNN and MDANN are reported (no NODE or MechanicsNN cells pending)."""
+    from mdann.data import read_sidecar
+    from mdann.reproduce import _methods_of
+
+    noise = EXPERIMENTS["noise"]
+    assert [s.key for s in noise.settings][:2] == ["double-pendulum-m2=100", "double-pendulum-m2=100-noise=0.001"]
+    assert noise.settings[0] == EXPERIMENTS["table2"].setting
+    assert _methods_of(noise.settings[0], ["table2", "noise"], ("node", "mechanics-nn", "clnn", "mdann")) == [
+        "node", "mechanics-nn", "clnn", "mdann"]
+    assert _methods_of(noise.settings[1], ["table2", "noise"], ("node", "clnn", "mdann")) == ["clnn", "mdann"]
+    monkeypatch.setitem(EXPERIMENTS, "noise", dataclasses.replace(noise, values=(0.0, 0.03)))
+    results = reproduce(["noise"], "smoke", tmp_path, models=["clnn"], say=lambda line: None)
+    assert set(results["noise"]) == {"clnn"} and set(results["noise"]["clnn"]) == {"0", "0.03"}
+    assert set(results["pending"].get("noise", {})) <= {"mdann"}  # the baselines are not this study's
+    recorded = {path.name: read_sidecar(path)["config"].get("noise") for path in (tmp_path / "data").iterdir()}
+    assert recorded == {"double-pendulum-m2=100": None, "double-pendulum-m2=100-noise=0.03": 0.03}
+    assert (tmp_path / "figures" / "noise_boxplot.png").read_bytes()[:8] == PNG_MAGIC
+
+
 def test_table3_smoke_reports_the_exact_deployments(tmp_path):
     results = reproduce(["table3"], "smoke", tmp_path, say=lambda line: None)
     table = results["table3"]

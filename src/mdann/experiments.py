@@ -168,6 +168,10 @@ class AbstractExperiment(abc.ABC):
     title: str
     deploys_mast: ClassVar[bool] = False
 
+    def reported_methods(self) -> tuple[str, ...]:
+        """The methods this experiment trains and reports: all four, unless it names fewer."""
+        return MODEL_ORDER
+
     @property
     @abc.abstractmethod
     def settings(self) -> tuple[Setting, ...]:
@@ -218,7 +222,7 @@ class AbstractExperiment(abc.ABC):
                          carried: dict[str, Any] | None) -> dict[str, str]:
         """``{method: status}`` of the methods of ``setting`` that have neither metrics nor a carried entry."""
         statuses = {}
-        for model in MODEL_ORDER:
+        for model in self.reported_methods():
             if has_metrics(layout, setting, model) or carried_entry(carried, setting, model) is not None:
                 continue
             statuses[model] = run_status(layout, setting, model, preset["steps"], failures)
@@ -363,6 +367,10 @@ class ParameterSweep(AbstractExperiment):
     unit: str = ""
     fixed: tuple[tuple[str, float], ...] = ()
     claims: str | None = None  # what the paper says of this sweep, quoted under its tables
+    methods: tuple[str, ...] = MODEL_ORDER
+
+    def reported_methods(self) -> tuple[str, ...]:
+        return self.methods
 
     @property
     def settings(self) -> tuple[Setting, ...]:
@@ -567,7 +575,7 @@ EXPERIMENTS: dict[str, AbstractExperiment] = {
                        system="coupled-pendulum", parameter="k", values=(2.5, 10.0, 40.0), unit="N/m"),
         ParameterSweep(NOISE, "Noise study (not in the paper): double pendulum m2 = 100, Gaussian noise of σ on the training "
                        "positions (m) and velocities (m/s), scored on exact test trajectories", system="double-pendulum",
-                       parameter=NOISE, values=NOISE_LEVELS, unit="m, m/s", fixed=(("m2", 100.0),)),
+                       parameter=NOISE, values=NOISE_LEVELS, unit="m, m/s", fixed=(("m2", 100.0),), methods=("clnn", "mdann")),
     )
 }
 ALL = ("table1", "table2", "stiffness", "table3")  # the paper's experiments: what `all` runs

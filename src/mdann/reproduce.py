@@ -478,11 +478,18 @@ def _executor(cluster: RayCluster | None, workers: int, out: Path) -> Iterator[t
         yield executor, slots, f"{slots} Ray task(s) at a time on {where} ({cluster.storage} storage)"
 
 
+def _methods_of(setting: Setting, names: list[str], models: Sequence[str]) -> list[str]:
+    """The methods ``setting`` trains: those that the experiments ``names`` that hold it report, of
+    ``models`` (what ``--models`` asked for)."""
+    reported = {m for name in names if setting in EXPERIMENTS[name].settings for m in EXPERIMENTS[name].reported_methods()}
+    return [model for model in MODEL_ORDER if model in models and model in reported]
+
+
 def _run_sitting(
     names: list[str],
     chosen: Preset,
     settings: list[Setting],
-    trained_models: list[str],
+    trained_models: dict[Setting, list[str]],
     seeds: int,
     out: Path,
     workers: int,
@@ -492,9 +499,10 @@ def _run_sitting(
     cluster: RayCluster | None = None,
 ) -> tuple[dict[Setting, dict[str, Any]], list[str], int]:
     """One sitting: prepare the datasets, then train, evaluate and deploy on the local pool of
-    ``workers`` or on the Ray ``cluster`` (all but the ``carried`` cells). Returns the prepared
-    settings' records, the failures and the number of tasks run at once."""
-    kept = {setting: carried_models(carried, out, setting, trained_models) for setting in settings}
+    ``workers`` or on the Ray ``cluster`` (all but the ``carried`` cells); ``trained_models`` are the
+    methods each setting trains. Returns the prepared settings' records, the failures and the number
+    of tasks run at once."""
+    kept = {setting: carried_models(carried, out, setting, trained_models[setting]) for setting in settings}
     for setting, models in kept.items():
         if models:
             say(f"  {setting.key}: kept from {out / CARRIED_FILE}, not trained: {', '.join(models)}")
@@ -514,13 +522,13 @@ def _run_sitting(
                     evaluations=chosen.evaluations,
                     floor=tuple(record["floor"].items()),
                 )
-                for model in trained_models
+                for model in trained_models[setting]
                 if model not in kept[setting]
             ]
 
         say(f"preparing {len(settings)} dataset(s) in {out / 'data'}")
         prepares = [PrepareTask(s, chosen, str(Layout(out).data(s)), chosen.batch) for s in settings]
-        trained = sum(len(trained_models) - len(kept[s]) for s in settings)
+        trained = sum(len(trained_models[s]) - len(kept[s]) for s in settings)
         if trained:
             say(f"training and evaluating {trained} model(s) with {described}, each once its dataset is ready")
         masts = _mast_tasks(chosen, out) if any(EXPERIMENTS[name].deploys_mast for name in names) else []
@@ -618,7 +626,7 @@ def reproduce(
     carried = read_carried(Layout(out))
     with _io.DirectoryLock(out):
         state = _read_state(out, chosen, seeds)
-        trained_models = [model for model in MODEL_ORDER if model in models]
+        trained_models = {setting: _methods_of(setting, names, models) for setting in settings}
         began = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
         try:
             prepared, failures, workers = _run_sitting(
