@@ -394,21 +394,34 @@ def test_a_carried_record_that_is_not_one_is_refused(tmp_path, capsys):
     assert not (tmp_path / "reproduce.json").exists()  # refused before any sitting
 
 
-def test_the_stiffness_box_plot_marks_a_carried_mean(tmp_path, monkeypatch):
-    """A cell known by its mean only is drawn as one diamond at that mean, beside the boxes."""
+def test_a_sweep_figure_with_a_carried_cell_shows_means_and_intervals_for_every_cell(tmp_path, monkeypatch):
+    """One statistic per panel: a cell known only by its summary turns every cell of the panel into
+    a mean with its 95 % interval (1.96 std / √n), no box beside them; without one, boxes only."""
     from mdann import figures
 
     captured = []
     monkeypatch.setattr(figures, "_save", lambda figure, path: captured.append(figure))
     values = {"mse_e": [1.0, 2.0, 4.0, 8.0], "mse_q": [0.1, 0.2, 0.3, 0.4]}
-    figures.stiffness_figure({"clnn": {100.0: values, 200.0: {"means": {"mse_e": 123.0, "mse_q": 0.5}}}}, tmp_path / "f.png", title="t")
+    carried = {"means": {"mse_e": 123.0, "mse_q": 0.5}, "stds": {"mse_e": 50.0, "mse_q": 0.2}, "count": 100}
+    figures.stiffness_figure({"clnn": {100.0: values, 200.0: carried}}, tmp_path / "f.png", title="t")
     (figure,) = captured
     energy, position = figure.axes
-    (diamond,) = [c for c in energy.collections if len(c.get_offsets())]
-    assert np.allclose(diamond.get_offsets(), [[1.0, 123.0]])  # at m2 = 200 (second group), at the mean
+    assert not energy.patches and len(energy.containers) == 1  # error bars, no box
+    (points,) = [line for line in energy.lines if line.get_marker() == "o"]
+    np.testing.assert_allclose(np.column_stack([np.asarray(points.get_xdata(), float), np.asarray(points.get_ydata(), float)]), [[0.0, 3.75], [1.0, 123.0]])
+    (bars,) = energy.collections
+    segments = [np.asarray(segment) for segment in bars.get_segments()]
+    np.testing.assert_allclose(segments[1][:, 1], [123.0 - 1.96 * 5.0, 123.0 + 1.96 * 5.0])
+    spread = 1.96 * np.std(values["mse_e"]) / 2.0
+    np.testing.assert_allclose(segments[0][:, 1], [max(3.75 - spread, 0.001 * 3.75), 3.75 + spread])
+    assert "95 % interval" in energy.get_title()
     (legend,) = figure.legends
-    assert [text.get_text() for text in legend.get_texts()] == ["CLNN", "mean only (values not kept)"]
-    assert np.allclose([c for c in position.collections if len(c.get_offsets())][0].get_offsets(), [[1.0, 0.5]])
+    assert [text.get_text() for text in legend.get_texts()] == ["CLNN"]
+
+    captured.clear()
+    figures.stiffness_figure({"clnn": {100.0: values, 200.0: values}}, tmp_path / "g.png", title="t")
+    energy = captured[0].axes[0]
+    assert len(energy.patches) == 2 and not energy.containers  # two boxes, no error bars
 
 
 def test_the_scheduler_runs_tasks_it_knows_nothing_about_on_any_executor():

@@ -94,7 +94,7 @@ def _carried_note(entries: list[dict[str, Any]], source: str | None) -> list[str
     if not any(entry.get("carried") for entry in entries):
         return []
     return [f"† Carried ({CARRIED_FILE}) from {source}: the summary of a finished run whose directory was lost; "
-            "its per-trajectory values and curves were not kept (the box plot marks its mean with a diamond; a table's "
+            "its per-trajectory values and curves were not kept (a sweep's figure then shows every cell as a mean with its 95 % interval; a table's "
             "figures are those drawn when its curves existed).", ""]
 
 
@@ -271,19 +271,31 @@ class MethodTable(AbstractExperiment):
         if not curves:
             return losses
         from mdann import figures
+        from mdann.catalog import evaluation_files
         from mdann.data import load_dataset
+        from mdann.metrics import EVALUATIONS
 
-        truth = load_dataset(layout.data(self.setting)).test
+        dataset = load_dataset(layout.data(self.setting))
+        truth = dataset.test
+        masses = dataset.system.mass if dataset.system.mass.ndim == 1 else None
         files = []
         path = directory / f"{self.name}_trajectories.png"
         figures.trajectory_figure(truth.t, truth.q[0], {m: c["example_q"] for m, c in curves.items()}, path,
-                                  title=f"{self.title}: test trajectory 1")
+                                  title=f"{self.title}: test trajectory 1", masses=None if masses is None else [float(m) for m in masses])
         files.append(path.name)
         floor_curves = _curves(layout.floor(self.setting) / "curves.npz")
         if floor_curves is not None:
             curves[FLOOR] = floor_curves
+        tight_name = "tight"
+        tight_file = evaluation_files(tight_name)[1]
+        tight = {model: c for model in curves if (c := _curves(
+            (layout.floor(self.setting) if model == FLOOR else layout.run(self.setting, model)) / tight_file)) is not None}
         path = directory / f"{self.name}_accumulated_error.png"
-        figures.accumulated_error_figure(curves, path, title=f"{self.title}: mean over test trajectories")
+        figures.accumulated_error_figure(
+            curves, path, title=f"{self.title}: mean over test trajectories",
+            tight_curves=tight if set(tight) == set(curves) else None,  # a row of its own only when every curve has one
+            solver_labels=(EVALUATIONS[PRIMARY_EVALUATION].integrator.describe(), EVALUATIONS[tight_name].integrator.describe()),
+        )
         files.append(path.name)
         return files + losses
 
@@ -304,7 +316,7 @@ class MethodTable(AbstractExperiment):
                 f"| {_ratio(entry.get('mse_q'), reported.get('mse_q'))} | {_value(entry.get('mse_e'))} "
                 f"| {_value(reported.get('mse_e'))} | {_ratio(entry.get('mse_e'), reported.get('mse_e'))} "
                 f"| {_value(entry.get('mse_q_5s'))} | {_value(entry.get('mse_e_5s'))} "
-                f"| {'—' if model in ('node', 'mechanics-nn') or violation is None else f'{violation:.1e}'} "
+                f"| {'—' if violation is None else f'{violation:.1e}'} "  # every method's, the unconstrained ones' too
                 f"| {entry.get('fallback_rollouts', 0)} / {entry.get('failed_rollouts', 0)} "
                 f"| {_step_times(entry)} |"
             )

@@ -40,12 +40,14 @@ def _save(figure, path: Path) -> None:
 
 
 def trajectory_figure(
-    t: np.ndarray, truth_q: np.ndarray, predictions: Mapping[str, np.ndarray], path: Path, *, title: str, path_horizon: float = 5.0
+    t: np.ndarray, truth_q: np.ndarray, predictions: Mapping[str, np.ndarray], path: Path, *, title: str, path_horizon: float = 5.0,
+    masses: np.ndarray | None = None,
 ) -> None:
     """Top row: the bobs' paths in the vertical plane over the first ``path_horizon`` seconds, truth
     and each method (truth repeated in grey under each method), to scale unless one extent is more
-    than three times the other. Bottom row: the last bob's height over
-    the whole horizon, truth against the method, on the range of the true height. ``truth_q``/predictions: ``(samples, bodies, dim)``."""
+    than three times the other. Bottom row: the height of the heaviest bob (of ``masses``, per body;
+    the last bob without them), which carries most of the energy error, over the whole horizon, truth
+    against the method, on the range of the true height. ``truth_q``/predictions: ``(samples, bodies, dim)``."""
     plt = _pyplot()
     methods = list(predictions)
     columns = 1 + len(methods)
@@ -57,7 +59,9 @@ def trajectory_figure(
     to_scale = max(extent[0], extent[vertical]) <= 3 * min(extent[0], extent[vertical])
     margin = np.full_like(extent, 0.15 * extent.max()) if to_scale else 0.15 * extent  # per axis when not to scale
     margin = np.maximum(margin, 1e-3 * extent.max() + 1e-12)
-    height = truth_q[:, -1, vertical]  # the bottom row's own range: the last bob's over the whole horizon
+    shown = truth_q.shape[1] - 1 if masses is None else int(len(masses) - 1 - np.argmax(np.asarray(masses)[::-1]))  # last of the heaviest
+    shown_label = f"bob {shown + 1}" + ("" if masses is None else f" ({float(masses[shown]):g} kg)")
+    height = truth_q[:, shown, vertical]  # the bottom row's own range: the shown bob's over the whole horizon
     height_margin = max(0.15 * float(np.ptp(height)), 1e-3 * float(extent.max()) + 1e-12)
     height_limits = (float(height.min()) - height_margin, float(height.max()) + height_margin)
     markers = ("o", "s", "^", "D", "v")
@@ -84,13 +88,13 @@ def trajectory_figure(
         if column == 0:
             axis.legend(fontsize=7, loc="best")
         lower = axes[1, column]
-        lower.plot(t, truth_q[:, -1, vertical], color="black", lw=0.8, label="ground truth")
+        lower.plot(t, truth_q[:, shown, vertical], color="black", lw=0.8, label="ground truth")
         if name != "truth":
-            lower.plot(t, np.clip(q[:, -1, vertical], height_limits[0] - 10 * height_margin, height_limits[1] + 10 * height_margin),
+            lower.plot(t, np.clip(q[:, shown, vertical], height_limits[0] - 10 * height_margin, height_limits[1] + 10 * height_margin),
                        color=COLORS.get(name, "tab:purple"), lw=0.8, alpha=0.9, label=LABELS.get(name, name))
         lower.set_ylim(*height_limits)
         lower.set_xlabel("t (s)")
-        lower.set_ylabel(f"bob {truth_q.shape[1]} height (m)")
+        lower.set_ylabel(f"{shown_label} height (m)")
         lower.legend(fontsize=7, loc="lower left")
     figure.suptitle(title if to_scale else f"{title} (paths not to scale)", fontsize=11)
     figure.tight_layout()
@@ -98,12 +102,27 @@ def trajectory_figure(
     plt.close(figure)
 
 
-def accumulated_error_figure(curves: Mapping[str, Mapping[str, np.ndarray]], path: Path, *, title: str) -> None:
+def accumulated_error_figure(
+    curves: Mapping[str, Mapping[str, np.ndarray]], path: Path, *, title: str,
+    tight_curves: Mapping[str, Mapping[str, np.ndarray]] | None = None, solver_labels: tuple[str, str] = ("", ""),
+) -> None:
     """Accumulated MSE ``A(t) = mean_{t' ≤ t} ē(t')`` (solid; ``A(15 s)`` is the table value) and the
     instantaneous mean ``ē(t)`` (faint), position and energy, log y-axis; the entry ``"exact"`` (the
-    exact dynamics through the same solver) is dashed."""
+    exact dynamics through the same solver) is dashed. With ``tight_curves`` (the same rollouts by
+    the tight solver) a second row shows them: only there is the exact dynamics' floor far enough
+    below the methods for the curves to show a method's own error. ``solver_labels`` names the two rows' solvers."""
     plt = _pyplot()
-    figure, axes = plt.subplots(1, 2, figsize=(11, 4))
+    rows = [(curves, solver_labels[0])] + ([(tight_curves, solver_labels[1])] if tight_curves else [])
+    figure, axes = plt.subplots(len(rows), 2, figsize=(11, 4 * len(rows)), squeeze=False)
+    for row, (row_curves, solver) in enumerate(rows):
+        _accumulated_error_row(axes[row], row_curves, solver)
+    figure.suptitle(title, fontsize=11)
+    figure.tight_layout()
+    _save(figure, path)
+    plt.close(figure)
+
+
+def _accumulated_error_row(axes, curves: Mapping[str, Mapping[str, np.ndarray]], solver: str) -> None:
     for axis, key, unit in ((axes[0], "q", "position MSE (m²)"), (axes[1], "e", "energy MSE (J²)")):
         for name, curve in curves.items():
             color = COLORS.get(name, "tab:purple")
@@ -117,11 +136,9 @@ def accumulated_error_figure(curves: Mapping[str, Mapping[str, np.ndarray]], pat
         axis.set_xlabel("t (s)")
         axis.set_ylabel(unit)
         axis.grid(True, which="major", alpha=0.3)
+        if solver:
+            axis.set_title(f"rolled out with {solver}", fontsize=9)
     axes[0].legend(title="accumulated (solid), instantaneous (faint)", fontsize=8, title_fontsize=8)
-    figure.suptitle(title, fontsize=11)
-    figure.tight_layout()
-    _save(figure, path)
-    plt.close(figure)
 
 
 def training_loss_figure(
@@ -158,15 +175,66 @@ def _log_box_statistics(values: np.ndarray) -> dict[str, Any]:
     return {key: (10.0 ** np.asarray(value) if key != "label" else value) for key, value in stats.items()}
 
 
+def _draw_boxes(axis, cells, key: str, positions, width: float, color) -> bool:
+    """Box plots of the log values of ``key`` in each cell that has them; whether any was drawn."""
+    data, at = [], []
+    for cell, position in zip(cells, positions):
+        values = np.asarray(cell.get(key, []), dtype=float)
+        values = values[np.isfinite(values) & (values > 0)]
+        if values.size:
+            data.append(values)
+            at.append(position)
+    if not data:
+        return False
+    boxes = axis.bxp([_log_box_statistics(values) for values in data], positions=at, widths=0.9 * width, patch_artist=True,
+                     showfliers=True, flierprops={"markersize": 2, "alpha": 0.5}, medianprops={"color": "black"})
+    for patch in boxes["boxes"]:
+        patch.set_facecolor(color)
+        patch.set_alpha(0.6)
+    return True
+
+
+def _mean_interval(cell, key: str) -> tuple[float, float] | None:
+    """The mean of ``key`` over test trajectories and the half-width of its 95 % interval, from the
+    cell's values or its summary (a carried cell); None when the cell has neither."""
+    values = np.asarray(cell.get(key, []), dtype=float)
+    if values.size:
+        return float(values.mean()), 1.96 * float(values.std()) / np.sqrt(values.size)
+    mean, std, count = cell.get("means", {}).get(key), cell.get("stds", {}).get(key), cell.get("count")
+    if mean is None or std is None or not count:
+        return None
+    return float(mean), 1.96 * float(std) / np.sqrt(count)
+
+
+def _draw_intervals(axis, cells, key: str, positions, width: float, color) -> bool:
+    """The mean of ``key`` with its 95 % interval in each cell (the lower end kept above zero on the
+    log axis); whether any was drawn."""
+    points = [(position, found) for cell, position in zip(cells, positions) if (found := _mean_interval(cell, key)) is not None]
+    points = [(position, (mean, half)) for position, (mean, half) in points if np.isfinite(mean) and mean > 0]
+    if not points:
+        return False
+    at = [position for position, _ in points]
+    means = np.asarray([mean for _, (mean, _) in points])
+    halves = np.asarray([half for _, (_, half) in points])
+    lower = np.minimum(halves, 0.999 * means)
+    axis.errorbar(at, means, yerr=[lower, halves], fmt="o", color=color, ecolor=color, capsize=3, ms=5, mec="black", mew=0.5)
+    return True
+
+
 def stiffness_figure(
     per_trajectory: Mapping[str, Mapping[float, Mapping[str, list[float]]]], path: Path, *, title: str, axis_label: str = "m2 (kg)"
 ) -> None:
-    """Box plots over test trajectories of MSE_E (left), MSE_E of each other evaluation (the middle
-    panels, when any method has ``mse_e_NAME``, e.g. ``mse_e_tight``) and MSE_q (right), grouped by the swept parameter's value
-    (m2 in Figure 7; ``axis_label`` names it), one box per method; log y-axis, with the quartiles and whiskers of the log values (errors spanning decades are skewed:
-    linear whiskers would always run down to the smallest value and flag only large ones).
+    """Per-trajectory errors grouped by the swept parameter's value (m2 in Figure 7; ``axis_label``
+    names it), one entry per method: MSE_E (left), MSE_E of each other evaluation (the middle panels,
+    when any method has ``mse_e_NAME``, e.g. ``mse_e_tight``) and MSE_q (right), log y-axis.
     ``per_trajectory[method][value] = {"mse_e": [...], "mse_q": [...], "mse_e_tight": [...]}``; a cell
-    known only by its means (``{"means": {"mse_e": ..., ...}}``, a carried result) is a diamond at its mean."""
+    known only by its summary (a carried result) is ``{"means": {...}, "stds": {...}, "count": n}``.
+
+    Every cell of a panel shows one statistic. Box plots of the log values (quartiles and whiskers of
+    the logs: errors spanning decades are skewed, and linear whiskers would always run down to the
+    smallest value) when every cell has its per-trajectory values; otherwise the mean over test
+    trajectories with its 95 % interval (``± 1.96 std / √n``) for every cell, boxes and summaries
+    never mixed."""
     plt = _pyplot()
     methods = list(per_trajectory)
     masses = sorted({m for by_mass in per_trajectory.values() for m in by_mass})
@@ -180,36 +248,17 @@ def stiffness_figure(
     axes = axes[0]
     width = 0.8 / max(len(methods), 1)
     for axis, (key, unit) in zip(axes, panels):
-        means_shown = False
+        cells = [per_trajectory[name].get(mass, {}) for name in methods for mass in masses]
+        summaries = any(key not in cell and key in cell.get("means", {}) for cell in cells)
         for index, name in enumerate(methods):
-            data, positions, means = [], [], []
-            for group, mass in enumerate(masses):
-                position = group + (index - (len(methods) - 1) / 2) * width
-                cell = per_trajectory[name].get(mass, {})
-                values = np.asarray(cell.get(key, []), dtype=float)
-                values = values[np.isfinite(values) & (values > 0)]
-                if values.size:
-                    data.append(values)
-                    positions.append(position)
-                elif np.isfinite(mean := cell.get("means", {}).get(key, np.nan)) and mean > 0:
-                    means.append((position, mean))
             color = COLORS.get(name, "tab:purple")
-            if means:
-                axis.scatter(*zip(*means), marker="D", s=30, color=color, edgecolors="black", linewidths=0.6, zorder=3)
-                means_shown = True
-            if not data and not means:
-                continue
-            axis.plot([], [], color=color, lw=6, alpha=0.6, label=LABELS.get(name, name))
-            if not data:
-                continue
-            boxes = axis.bxp([_log_box_statistics(values) for values in data], positions=positions, widths=0.9 * width,
-                             patch_artist=True, showfliers=True, flierprops={"markersize": 2, "alpha": 0.5},
-                             medianprops={"color": "black"})
-            for patch in boxes["boxes"]:
-                patch.set_facecolor(color)
-                patch.set_alpha(0.6)
-        if means_shown:
-            axis.scatter([], [], marker="D", s=30, color="white", edgecolors="black", linewidths=0.6, label="mean only (values not kept)")
+            positions = [group + (index - (len(methods) - 1) / 2) * width for group in range(len(masses))]
+            drawn = (_draw_intervals if summaries else _draw_boxes)(axis, [per_trajectory[name].get(m, {}) for m in masses], key,
+                                                                      positions, width, color)
+            if drawn:
+                axis.plot([], [], color=color, lw=6, alpha=0.6, label=LABELS.get(name, name))
+        if summaries:
+            axis.set_title("mean and 95 % interval over test trajectories (some runs kept only their summary)", fontsize=8)
         axis.set_xticks(range(len(masses)), [f"{m:g}" for m in masses])
         axis.set_xlabel(axis_label)
         axis.set_ylabel(unit)
@@ -258,26 +307,36 @@ def _draw_mast(axis, mast, q: np.ndarray, title: str, limits: tuple[float, float
 
 
 def mast_deployment_figure(deployment, path: Path) -> None:
-    """Paper Fig. 9: u(t); height and vertical speed of corner 1 of every level; the maximum
-    position, velocity and acceleration constraint violations over all rows, log axes."""
+    """Paper Fig. 9: u(t) (for a learned control also its difference to the closed form, right axis);
+    the height of corner 1 of every level; the top's speed error ``max |ż − 0.3|`` and the maximum
+    position, velocity and acceleration constraint violations over all rows, log axes (a speed that
+    is flat on a linear axis says nothing about how well it is tracked)."""
     plt = _pyplot()
     t = deployment.t
+    floor = 1e-18
     figure, axes = plt.subplots(2, 3, figsize=(14, 7.5))
     axes[0, 0].plot(t, deployment.u, color="tab:red", label=f"{deployment.control} u(t)")
     if not deployment.mast.consistent_mass:
         import jax
 
-        axes[0, 0].plot(t, np.asarray(jax.vmap(deployment.mast.closed_form_control)(t)), "k--", lw=0.8, label="closed form")
+        closed_form = np.asarray(jax.vmap(deployment.mast.closed_form_control)(t))
+        axes[0, 0].plot(t, closed_form, "k--", lw=0.8, label="closed form")
+        if deployment.control != "exact":
+            difference = axes[0, 0].twinx()
+            difference.plot(t, deployment.u - closed_form, color="tab:gray", lw=0.8)
+            difference.set_ylabel(f"{deployment.control} u − closed form (N), grey", color="tab:gray")
     axes[0, 0].set_ylabel("pull on each base corner u (N)")
-    axes[0, 0].legend(fontsize=8)
+    axes[0, 0].legend(fontsize=8, loc="upper center")
     colors = plt.cm.viridis(np.linspace(0, 1, deployment.mast.units + 1))
     for level in range(deployment.mast.units + 1):
         axes[0, 1].plot(t, deployment.levels_height[:, level], color=colors[level], label=f"level {level}")
-        axes[0, 2].plot(t, deployment.levels_speed[:, level], color=colors[level])
     axes[0, 1].set_ylabel("height of corner 1 (m)")
     axes[0, 1].legend(fontsize=7, ncol=2)
-    axes[0, 2].set_ylabel("vertical speed of corner 1 (m/s)")
-    floor = 1e-18
+    positive = deployment.speed_error[deployment.speed_error > 0]  # t = 0 is exact: keep it off the bottom of the axis
+    axes[0, 2].plot(t, np.maximum(deployment.speed_error, positive.min() / 10 if positive.size else floor), color="tab:red")
+    axes[0, 2].set_yscale("log")
+    axes[0, 2].set_ylabel(f"top speed error max |ż − {float(deployment.mast.speed):g}| (m/s)")
+    axes[0, 2].grid(True, which="major", alpha=0.3)
     for axis, values, label in (
         (axes[1, 0], deployment.position_violation, r"max $|\Phi|$ over all rows"),
         (axes[1, 1], deployment.velocity_violation, r"max $|\dot\Phi|$ over all rows"),

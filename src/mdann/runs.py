@@ -364,9 +364,11 @@ def box_values(directory: Path) -> dict[str, list[float]]:
 
 
 def carried_means(entry: dict[str, Any]) -> dict[str, dict[str, float]]:
-    """The box-plot data of a carried cell: its means only (its per-trajectory values were not kept)."""
-    means = {key: entry[key]["mean"] for key in ("mse_e", "mse_q") if key in entry}
+    """The figure data of a carried cell: its summary only, means and standard deviations over its
+    ``count`` test trajectories (its per-trajectory values were not kept)."""
+    summaries = {key: entry[key] for key in ("mse_e", "mse_q") if key in entry}
     for name in EXTRA_EVALUATIONS:
         if "mse_e" in entry.get(name, {}):
-            means[f"mse_e_{name}"] = entry[name]["mse_e"]["mean"]
-    return {"means": means}
+            summaries[f"mse_e_{name}"] = entry[name]["mse_e"]
+    return {"means": {key: value["mean"] for key, value in summaries.items()},
+            "stds": {key: value["std"] for key, value in summaries.items()}, "count": entry.get("n_trajectories")}
