@@ -181,6 +181,11 @@ def test_learned_control_tracks_the_speed_and_approaches_the_exact_pull():
     assert abs(deployment.deployment_time - mast.deployment_time) < 1e-2
     exact_u = np.interp(deployment.t, exact.t, exact.u)
     assert np.abs(deployment.u - exact_u).max() < 0.05 * np.abs(exact_u).max()
+    # the same control deployed with the paper's solver: the same motion, looser constraints
+    paper = deploy(mast, training.network, solver="dopri5", rtol=1e-6, atol=1e-9)
+    assert paper.details["solver"] == "dopri5 rtol 1e-06 atol 1e-09"
+    assert abs(paper.deployment_time - deployment.deployment_time) < 1e-4
+    assert deployment.position_violation.max() < paper.position_violation.max() < 1e-4
 
 
 def test_training_times_cover_the_deployment_uniformly_or_at_chebyshev_points():

@@ -218,6 +218,28 @@ def test_pending_mast_deployments_say_why(tmp_path):
     }}
 
 
+def test_table3_sets_the_papers_values_beside_the_learned_control_only():
+    """The exact inverse dynamics are ours alone; the paper's (learned-control) values stand beside the
+    learned rows, of which one is deployed again with the paper's solver."""
+    from mdann.experiments import EXPERIMENTS
+
+    def row(solver, speed):
+        return {"solver": solver, "max_height": 5.656854, "deployment_time": 14.2256, "max_speed_error": speed,
+                "max_constraint_error": 1e-9, "max_velocity_constraint_error": 1e-10, "max_acceleration_constraint_error": 1e-15}
+
+    table = {"5": {
+        "exact": {**row("dopri8 rtol 1e-12 atol 1e-14", 2e-16), "wall_seconds": 1.0, "max_abs_u_error_closed_form": 4e-9},
+        "learned": {**row("dopri8 rtol 1e-10 atol 1e-12", 3e-6), "wall_seconds": 2.0, "training_seconds": 100.0,
+                    "max_abs_u_difference_to_exact": 0.3, "paper_solver": row("dopri5 rtol 1e-06 atol 1e-09", 5e-6)},
+        "paper": {"max_height": 5.65, "speed_error": 1e-5, "constraint_error": 8.5e-8},
+    }}
+    lines = EXPERIMENTS["table3"].markdown(table, [], 1, {}, None, None)
+    exact, learned, again = [line for line in lines if line.startswith("| 5 |")]
+    assert "| exact (ours: inverse dynamics) | dopri8 rtol 1e-12 atol 1e-14 | 5.656854 | — |" in exact and "8.5e-08" not in exact
+    assert "| learned | dopri8 rtol 1e-10 atol 1e-12 | 5.656854 | 5.65 |" in learned and "| 3.00e-06 | 1e-05 |" in learned
+    assert "| learned, deployed again | dopri5 rtol 1e-06 atol 1e-09 |" in again and "| 5.00e-06 | 1e-05 | 1.00e-09 | 8.5e-08 |" in again
+
+
 def test_training_wall_time_adds_the_sittings(tmp_path):
     """Each sitting's ``seconds`` restart from zero; a damaged line is skipped."""
     history = tmp_path / "history.jsonl"

@@ -390,9 +390,10 @@ def require_deployment_memory(mast: ScissorMast, horizon: float, dt: float, max_
 
 
 def deploy(mast: ScissorMast, control, *, label: str = "learned", dt: float = 0.1, rtol: float = 1e-10, atol: float = 1e-12,
-           max_memory: str | None = None) -> Deployment:
+           solver: str = "dopri8", max_memory: str | None = None) -> Deployment:
     """Simulate the mast forward under ``control`` (no driving constraint) from the folded state until
-    full extension (the event) and report it like the exact inverse dynamics."""
+    full extension (the event) with ``solver`` at ``rtol``/``atol`` (the paper's is dopri5 at 1e-6 /
+    1e-9), and report it like the exact inverse dynamics."""
     require_float64("mast deployment")
     if not (dt > 0 and np.isfinite(dt)):
         raise ConfigurationError(f"dt must be positive and finite, got {dt!r}")
@@ -403,10 +404,10 @@ def deploy(mast: ScissorMast, control, *, label: str = "learned", dt: float = 0.
     kkt = choose_kkt_solver(mechanism, q0)
     ts = jnp.arange(0.0, 2.0 * mast.deployment_time + dt / 2, dt)
     started = time.perf_counter()
-    solution = simulate(system, q0, v0, ts, kkt=kkt, rtol=rtol, atol=atol, event=mast.deployment_event)
+    solution = simulate(system, q0, v0, ts, solver=solver, kkt=kkt, rtol=rtol, atol=atol, event=mast.deployment_event)
     u, phi, phi_dot, phi_ddot = _forward_quantities(system, mechanism, kkt, solution.t, solution.q, solution.v)
     u = np.asarray(u)
-    details: dict[str, Any] = {"solver": f"dopri8 rtol {rtol:g} atol {atol:g}", "stabilization": None, "kkt": type(kkt).__name__,
+    details: dict[str, Any] = {"solver": f"{solver} rtol {rtol:g} atol {atol:g}", "stabilization": None, "kkt": type(kkt).__name__,
                                "independent_rows": len(getattr(kkt, "rows", ())) or None, "solver_steps": int(solution.num_steps)}
     if not mast.consistent_mass:
         details["max_abs_u_error_closed_form"] = float(np.abs(u - np.asarray(jax.vmap(mast.closed_form_control)(solution.t))).max())

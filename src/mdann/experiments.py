@@ -70,6 +70,7 @@ PRESETS = {
     "quick": Preset("quick", "the paper's data, 400 optimizer steps (minutes per experiment)", 100, 100, 400, control_steps=(300, 800)),
     "paper": Preset(
         "paper", "the full paper protocol: 100 / 100 trajectories, 8000 steps of 200 windows", 100, 100, 8000, evaluations=("spec", "tight"),
+        learned_mast_units=(5, 10, 15),
     ),
 }
 
@@ -522,9 +523,9 @@ class MastDeployment(AbstractExperiment):
     def markdown(self, table, files, seeds, waiting, floor, carried_source):
         lines = [
             f"## {self.title}", "",
-            "| n | control | max height (m) | paper | deployment time (s) | max speed error (m/s) | paper | max abs Φ "
+            "| n | control | solver | max height (m) | paper | deployment time (s) | max speed error (m/s) | paper | max abs Φ "
             "| paper (constraint error) | max abs Φ̇ | max abs Φ̈ | max abs u − exact (N) | wall s |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for units, entry in table.items():
             reported = entry.get("paper", {})
@@ -532,28 +533,40 @@ class MastDeployment(AbstractExperiment):
                 row = entry.get(control)
                 if row is None:
                     continue
+                # the paper's values (of its learned control) stand beside our learned rows only
+                theirs = reported if control == "learned" else {}
                 difference = row.get("max_abs_u_difference_to_exact", row.get("max_abs_u_error_closed_form"))
-                lines.append(
-                    f"| {units} | {control} | {row['max_height']:.6f} | {reported.get('max_height', '—')} "
-                    f"| {row['deployment_time']:.6f} | {row['max_speed_error']:.2e} | {reported.get('speed_error', '—')} "
-                    f"| {row['max_constraint_error']:.2e} | {reported.get('constraint_error', '—')} "
-                    f"| {row['max_velocity_constraint_error']:.2e} | {row['max_acceleration_constraint_error']:.2e} "
-                    f"| {'—' if difference is None else f'{difference:.2e}'} | {row['wall_seconds'] + row.get('training_seconds', 0.0):.1f} |"
-                )
+                label = "exact (ours: inverse dynamics)" if control == "exact" else control
+                lines.append(self._row(units, label, row, theirs, difference, f"{row['wall_seconds'] + row.get('training_seconds', 0.0):.1f}"))
+                if "paper_solver" in row:
+                    lines.append(self._row(units, "learned, deployed again", {**row["paper_solver"]}, theirs, None, ""))
         for units, statuses in waiting.items():
             for control, status in statuses.items():
-                lines.append(f"| {units} | {control} | {status} |" + " |" * 11)
+                lines.append(f"| {units} | {control} | {status} |" + " |" * 12)
         lines += [
             "",
-            "Exact: inverse dynamics with the driving constraint (u from its multiplier; the last column compares it "
-            "with its closed form from the power balance). Learned: u_θ(t), a multiscale network trained through the DAE by "
-            "Adam then L-BFGS, deployed forward without the driving constraint (the last column compares it with the "
-            "exact u). Violations are max-abs over all 19n + 10 rows. The paper's deployment time for n = 5 (15.88 s) "
+            "Exact: inverse dynamics with the driving constraint (u from its multiplier; the u column compares it "
+            "with its closed form from the power balance); the paper has no such row, so none of its values stand beside it. "
+            "Learned: u_θ(t), a multiscale network trained through the DAE by Adam then L-BFGS, deployed forward without "
+            "the driving constraint (the u column compares it with the exact u), with our solver and deployed again with "
+            "the paper's (dopri5, rtol 1e-6, atol 1e-9), the like-for-like row for the paper's values. "
+            "Violations are max-abs over all 19n + 10 rows. The paper's deployment time for n = 5 (15.88 s) "
             "does not follow from its stated geometry (rods at 10° to the horizontal give 14.23 s); ours is the analytic 14.2256 s.",
             "",
         ]
         lines += [f"![{file}](figures/{file})" for file in files]
         return lines + [""]
+
+    @staticmethod
+    def _row(units: str, label: str, row: dict[str, Any], theirs: dict[str, Any], difference: float | None, wall: str) -> str:
+        """One deployment's row of Table 3 (``theirs``: the paper's values to set beside it, or none)."""
+        return (
+            f"| {units} | {label} | {row.get('solver', '—')} | {row['max_height']:.6f} | {theirs.get('max_height', '—')} "
+            f"| {row['deployment_time']:.6f} | {row['max_speed_error']:.2e} | {theirs.get('speed_error', '—')} "
+            f"| {row['max_constraint_error']:.2e} | {theirs.get('constraint_error', '—')} "
+            f"| {row['max_velocity_constraint_error']:.2e} | {row['max_acceleration_constraint_error']:.2e} "
+            f"| {'—' if difference is None else f'{difference:.2e}'} | {wall} |"
+        )
 
     def console(self, results):
         lines = [f"{'n':<4}{'control':<9}{'max height':>12}{'paper':>8}{'max speed err':>15}{'paper':>8}{'max |Φ|':>10}{'paper':>9}"]
@@ -562,10 +575,11 @@ class MastDeployment(AbstractExperiment):
             for control in self.CONTROLS:
                 if control in entry:
                     row = entry[control]
+                    theirs = reported if control == "learned" else {}  # the paper's values are of its learned control
                     lines.append(
-                        f"{units:<4}{control:<9}{row['max_height']:>12.4f}{reported.get('max_height', '—')!s:>8}"
-                        f"{row['max_speed_error']:>15.2e}{reported.get('speed_error', '—')!s:>8}"
-                        f"{row['max_constraint_error']:>10.1e}{reported.get('constraint_error', '—')!s:>9}"
+                        f"{units:<4}{control:<9}{row['max_height']:>12.4f}{theirs.get('max_height', '—')!s:>8}"
+                        f"{row['max_speed_error']:>15.2e}{theirs.get('speed_error', '—')!s:>8}"
+                        f"{row['max_constraint_error']:>10.1e}{theirs.get('constraint_error', '—')!s:>9}"
                     )
         for units, statuses in results.get("pending", {}).get(self.name, {}).items():
             for control, status in statuses.items():

@@ -278,7 +278,10 @@ class MastTask:
 
     @property
     def config(self) -> dict[str, Any]:
-        return {"units": self.units, "control": self.control, "control_steps": list(self.control_steps) if self.control == "learned" else None}
+        if self.control == "learned":  # deployed with our solver and again with the paper's (an older summary lacks it: redone)
+            return {"units": self.units, "control": self.control, "control_steps": list(self.control_steps),
+                    "also_deployed_with": PAPER_DEPLOYMENT_SOLVER}
+        return {"units": self.units, "control": self.control, "control_steps": None}
 
     @property
     def estimated_seconds(self) -> float:
@@ -306,6 +309,10 @@ class MastTask:
         return dataclasses.replace(self, path=rebased(self.path, old_root, new_root), figures=rebased(self.figures, old_root, new_root))
 
 
+PAPER_DEPLOYMENT_SOLVER = {"solver": "dopri5", "rtol": 1e-6, "atol": 1e-9}
+"""The paper's solver, with which Table 3's learned control is also deployed (its columns like for like)."""
+
+
 @worker_task
 def run_mast_task(task: MastTask) -> dict[str, Any]:
     """Deploy the mast with the exact or a learned control; write its summary and figure (skipped
@@ -329,7 +336,11 @@ def run_mast_task(task: MastTask) -> dict[str, Any]:
         training = learn_control(mast, adam_steps=adam, lbfgs_steps=lbfgs)
         deployment = deploy(mast, training.network)
         exact = exact_inverse_dynamics(mast)
+        paper = deploy(mast, training.network, **PAPER_DEPLOYMENT_SOLVER).summary()
         deployment.details.update({
+            "paper_solver": {key: paper[key] for key in (
+                "solver", "max_height", "deployment_time", "max_speed_error", "max_constraint_error", "max_velocity_constraint_error",
+                "max_acceleration_constraint_error")},
             "max_abs_u_difference_to_exact": float(np.abs(deployment.u - np.interp(deployment.t, exact.t, exact.u)).max()),
             "training_seconds": training.seconds,
             "final_loss": training.history[-1]["loss"] if training.history else None,

@@ -332,7 +332,7 @@ def paper_entry(reported: dict[str, Any] | None, model: str) -> dict[str, Any] |
 MAST_KEYS = (
     "max_height", "extended_height_analytic", "deployment_time", "deployment_time_analytic", "max_speed_error",
     "max_constraint_error", "max_velocity_constraint_error", "max_acceleration_constraint_error", "wall_seconds",
-    "max_abs_u_error_closed_form", "max_abs_u_difference_to_exact", "training_seconds", "final_loss", "solver",
+    "max_abs_u_error_closed_form", "max_abs_u_difference_to_exact", "training_seconds", "final_loss", "solver", "paper_solver",
 )
 
 
