@@ -102,6 +102,32 @@ def test_own_system_through_the_command_line(tmp_path, capsys):
     assert code == 0 and "clnn on slider_crank.py:slider_crank: 11 samples" in stdout
 
 
+FULL_MASS_PENDULUM = """
+import jax, jax.numpy as jnp, mdann
+
+def pendulum(mass: float = 2.0):
+    def initial_state(key):
+        angle = jax.random.uniform(key, (), jnp.result_type(float), -1.0, 1.0)
+        return jax.jvp(lambda a: jnp.stack([jnp.sin(a), -jnp.cos(a)])[None], (angle,), (jnp.ones_like(angle),))
+    return mdann.systems.CustomSystem(mass=mass * jnp.eye(2), dim=2, potential=lambda q: mass * 9.81 * q[0, 1],
+                                      constraints=lambda q, t: jnp.stack([q[0] @ q[0] - 1.0]), initial_state=initial_state)
+"""
+
+
+def test_a_system_with_a_full_mass_matrix_counts_its_bodies(tmp_path, capsys):
+    """A full (bodies·dim)² mass matrix is one body of two coordinates here, not two bodies: the dataset's
+    arrays, the memory estimate and prediction all take the body count from the matrix and dim."""
+    (tmp_path / "pendulum.py").write_text(FULL_MASS_PENDULUM)
+    data = tmp_path / "data"
+    code, stdout, stderr = run(capsys, "simulate", f"{tmp_path / 'pendulum.py'}:pendulum", "--out", str(data),
+                               "--n-train", "2", "--n-test", "1", "--t-train", "0.2", "--t-test", "0.2")
+    assert code == 0, stderr
+    dataset = __import__("mdann.data", fromlist=["load_dataset"]).load_dataset(data)
+    assert dataset.train.q.shape == (2, 21, 1, 2)
+    energy = dataset.test.energy[0]
+    assert np.ptp(energy) < 1e-9 * abs(energy).max()
+
+
 BAD_FILES = {
     "syntax": ("def slider_crank(:\n", "cannot be imported: SyntaxError"),
     "raises": ("def slider_crank():\n    raise ValueError('no crank')\n", "slider_crank raised ValueError: no crank"),

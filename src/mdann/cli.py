@@ -494,14 +494,14 @@ def command_predict(args: argparse.Namespace) -> int:
 
     from mdann import _io
     from mdann.checkpoint import load_model, unstack_models
-    from mdann.mechanics import check_consistent_state
+    from mdann.mechanics import body_count, check_consistent_state
     from mdann.metrics import EVALUATION_INTEGRATOR, RolloutStatus, predict
     from mdann.systems import system_from_record
 
     model, header = load_model(args.model)
     model = unstack_models(model, header["config"].get("seeds", 1))[0]
     system = system_from_record(header["system"])
-    q0 = _state_argument(args.q0, (np.shape(system.mass)[0], system.dim), "q0")
+    q0 = _state_argument(args.q0, (body_count(system.mass, system.dim), system.dim), "q0")
     v0 = _state_argument(args.v0, q0.shape, "v0")
     check_consistent_state(system, q0, v0)
     samples = int(round(args.t_end / args.dt)) + 1

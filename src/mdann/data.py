@@ -29,7 +29,7 @@ from mdann import _io
 from mdann._memory import require_memory
 from mdann.provenance import versions
 from mdann.errors import ConfigurationError, DatasetError, SimulationError
-from mdann.mechanics import choose_kkt_solver, kinetic_energy, velocity_constraint
+from mdann.mechanics import body_count, choose_kkt_solver, kinetic_energy, velocity_constraint
 from mdann.simulate import PAPER_ATOL, PAPER_RTOL, SOLVERS, require_float64, simulate
 from mdann.systems import AbstractBenchmarkSystem, system_from_record
 
@@ -276,14 +276,15 @@ def dataset_bytes(system: AbstractBenchmarkSystem, config: DatasetConfig, *, chu
     takes at its peak: its arrays (states, energies and residuals, float64) about four times over
     (the solved pieces, their concatenation, the residual pass, the file's bytes), plus one chunk's
     solve of one segment."""
-    bodies = int(np.shape(system.mass)[0])
+    bodies = body_count(system.mass, system.dim)
     q = jax.ShapeDtypeStruct((bodies, system.dim), jnp.float64)
     constraints = int(np.prod(jax.eval_shape(system.constraints, q, 0.0).shape))
     per_sample = 8 * (2 * bodies * system.dim + 1 + 2 * constraints)
     samples = config.n_train * config.samples(config.t_train) + config.n_test * config.samples(config.t_test)
     segment = math.gcd(config.samples(config.t_train) - 1, config.samples(config.t_test) - 1) + 1
     solve = min(chunk, max(config.n_train, config.n_test)) * segment * 8 * 2 * bodies * system.dim * 3
-    return 4 * samples * per_sample + solve
+    exact = (4 * config.n_train * config.samples(config.t_train) * 8 * 2 * bodies * system.dim) if config.noise else 0  # q_exact, v_exact
+    return 4 * samples * per_sample + solve + exact
 
 
 def generate_dataset(
@@ -514,7 +515,7 @@ def load_dataset(directory: str | Path) -> Dataset:
         system = system_from_record(metadata["system"])
     except (TypeError, KeyError, ConfigurationError) as error:
         raise DatasetError(f"{root / 'dataset.json'} describes an invalid system or config ({error})") from None
-    bodies = system.mass.shape[0]
+    bodies = body_count(system.mass, system.dim)
     splits = {}
     for split in SPLITS:
         entry = metadata["splits"].get(split)

@@ -31,6 +31,7 @@ import numpy as np
 from mdann import _io
 from mdann.data import FORMAT, FORMAT_VERSION, Dataset, Trajectories, energies_and_residuals, summarize
 from mdann.errors import DatasetError
+from mdann.mechanics import body_count
 from mdann.provenance import versions
 from mdann.simulate import require_float64
 from mdann.systems import AbstractBenchmarkSystem
@@ -178,8 +179,7 @@ def estimate_velocities(t: np.ndarray, q: np.ndarray, method: str) -> np.ndarray
 
 def _shaped(path: Path, name: str, values: np.ndarray, system: AbstractBenchmarkSystem) -> np.ndarray:
     """``values`` as ``(trajectories, samples, bodies, dim)`` of ``system``, or an error saying what it needs."""
-    mass_shape = np.shape(system.mass)
-    bodies = mass_shape[0] if len(mass_shape) == 1 else mass_shape[0] // system.dim
+    bodies = body_count(system.mass, system.dim)
     wanted = (bodies, system.dim)
     if values.shape[2:] == wanted:
         return values

@@ -81,6 +81,12 @@ def validate_mass(mass: ArrayLike) -> None:
         )
 
 
+def body_count(mass: ArrayLike, dim: int) -> int:
+    """How many bodies per-body masses ``(bodies,)`` or a full ``(bodies·dim, bodies·dim)`` mass matrix describe."""
+    shape = np.shape(mass)
+    return int(shape[0]) if len(shape) == 1 else int(shape[0]) // dim
+
+
 def mass_matrix(mass: Array, dim: int) -> Float[Array, "N N"]:
     """The dense ``N × N`` mass matrix, from per-body masses (repeated over ``dim`` axes) or as given."""
     if mass.ndim == 1:

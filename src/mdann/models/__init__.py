@@ -21,7 +21,7 @@ from jaxtyping import PRNGKeyArray
 from mdann import _params
 from mdann.catalog import MODEL_NAMES, require_same_names
 from mdann.errors import ConfigurationError
-from mdann.mechanics import AbstractMechanicalSystem
+from mdann.mechanics import AbstractMechanicalSystem, body_count
 from mdann.models.base import AbstractDynamicsModel, Frozen, cast_floating, parameter_count, trainable_mask
 from mdann.models.black_box import MechanicsNN, NeuralODE
 from mdann.models.lagrangian import (
@@ -40,8 +40,7 @@ from mdann.models.lagrangian import (
 
 def _system_shape(system: AbstractMechanicalSystem, dim: int) -> tuple[int, int]:
     """``(bodies, dim)`` of ``system``, whose mass is per-body ``(bodies,)`` or full ``(bodies·dim)²``."""
-    mass_shape = np.shape(system.mass)
-    return (int(mass_shape[0]) if len(mass_shape) == 1 else int(mass_shape[0]) // dim), dim
+    return body_count(system.mass, dim), dim
 
 
 def build_node(system, dim, *, key, dtype, normalization=None, width: int = 256, depth: int = 3):

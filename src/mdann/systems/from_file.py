@@ -28,7 +28,7 @@ from jaxtyping import Array, PRNGKeyArray
 
 from mdann import _params
 from mdann.errors import ConfigurationError, MdannError
-from mdann.mechanics import accelerations, choose_kkt_solver, validate_mass
+from mdann.mechanics import accelerations, body_count, choose_kkt_solver, validate_mass
 from mdann.systems.base import AbstractBenchmarkSystem
 
 _REFERENCE = re.compile(r"(?P<file>.+\.py):(?P<factory>[A-Za-z_]\w*)")
@@ -175,7 +175,7 @@ def check_system(label: str, system: Any) -> None:
     mass_shape = np.shape(system.mass)
     if len(mass_shape) == 2 and mass_shape[0] % dim:
         raise ConfigurationError(f"{label}: a full mass matrix of size {mass_shape[0]} is not bodies × dim = {mass_shape[0]} / {dim}")
-    bodies = mass_shape[0] if len(mass_shape) == 1 else mass_shape[0] // dim
+    bodies = body_count(system.mass, dim)
     q = jax.ShapeDtypeStruct((bodies, dim), jnp.result_type(float))
     t = jax.ShapeDtypeStruct((), jnp.result_type(float))
     energy = _traced(label, "potential", system.potential, q)
