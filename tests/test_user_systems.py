@@ -14,6 +14,7 @@ import pytest
 
 import mdann
 from mdann.cli import main
+from mdann.data import load_dataset
 from mdann.errors import ConfigurationError
 from mdann.systems import load_system, system_from_record
 
@@ -122,7 +123,7 @@ def test_a_system_with_a_full_mass_matrix_counts_its_bodies(tmp_path, capsys):
     code, stdout, stderr = run(capsys, "simulate", f"{tmp_path / 'pendulum.py'}:pendulum", "--out", str(data),
                                "--n-train", "2", "--n-test", "1", "--t-train", "0.2", "--t-test", "0.2")
     assert code == 0, stderr
-    dataset = __import__("mdann.data", fromlist=["load_dataset"]).load_dataset(data)
+    dataset = load_dataset(data)
     assert dataset.train.q.shape == (2, 21, 1, 2)
     energy = dataset.test.energy[0]
     assert np.ptp(energy) < 1e-9 * abs(energy).max()
