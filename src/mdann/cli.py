@@ -109,6 +109,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     simulate.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
+    from mdann.config import IMPORT_TOLERANCE
+
     imports = commands.add_parser(
         "import",
         help="make a dataset of measured (or elsewhere simulated) trajectories of a known system",
@@ -132,8 +134,8 @@ def build_parser() -> argparse.ArgumentParser:
         "or a smoothing spline for noisy positions",
     )
     imports.add_argument(
-        "--tolerance", type=_positive_float, default=1e-3,
-        help="largest constraint residual |Φ(q)| accepted in the positions (default 1e-3, in the constraints' units)",
+        "--tolerance", type=_positive_float, default=IMPORT_TOLERANCE,
+        help=f"largest constraint residual |Φ(q)| accepted in the positions (default {IMPORT_TOLERANCE:g}, in the constraints' units)",
     )
     imports.add_argument("--overwrite", action="store_true", help="replace a dataset already in --out")
     imports.add_argument("--json", action="store_true", help="print the summary as one JSON object")

@@ -10,6 +10,9 @@ from typing import Any
 from mdann.errors import ConfigurationError
 
 DTYPE_NAMES = ("float32", "float64")
+IMPORT_TOLERANCE = 1e-3
+"""The largest constraint residual ``|Φ(q)|`` that ``mdann import`` accepts in imported positions (in
+the constraints' own units: m² for the built-in systems' squared distances)."""
 
 
 @dataclasses.dataclass(frozen=True)

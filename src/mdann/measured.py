@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from mdann import _io
+from mdann.config import IMPORT_TOLERANCE
 from mdann.data import FORMAT, FORMAT_VERSION, Dataset, Trajectories, energies_and_residuals, summarize
 from mdann.errors import DatasetError
 from mdann.mechanics import body_count
@@ -43,9 +44,6 @@ VELOCITY_METHODS = {
     "cross-validation (scipy make_smoothing_spline), for noisy positions",
 }
 """How :func:`import_trajectories` estimates velocities that the file does not hold."""
-DEFAULT_TOLERANCE = 1e-3
-"""The largest constraint residual ``|Φ(q)|`` accepted in imported positions (in the constraints' own
-units: m² for the built-in systems' squared distances)."""
 GRID_TOLERANCE = 1e-6
 """How far (relative to the step) sample times may stray from one uniform grid, and trajectories' grids from each other."""
 
@@ -228,7 +226,7 @@ def import_trajectories(
     test_path: str | Path | None = None,
     n_test: int | None = None,
     velocities: str = "differences",
-    tolerance: float = DEFAULT_TOLERANCE,
+    tolerance: float = IMPORT_TOLERANCE,
 ) -> Dataset:
     """A dataset of ``system`` from measured trajectories (see the module's formats).
 
