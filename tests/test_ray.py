@@ -147,7 +147,7 @@ def prepared(local_reproduction):
 
 def training(prepared, run: Path) -> TrainingTask:
     data, integrator, floor = prepared
-    return TrainingTask(SETTING, "clnn", str(data), str(run), STEPS, BATCH, 1, integrator, evaluations=(), floor=floor)
+    return TrainingTask(SETTING, "clnn", str(data), str(run), STEPS, BATCH, 0, integrator, evaluations=(), floor=floor)
 
 
 def run_on_ray(tasks, *, tick=None) -> list[concurrent.futures.Future]:

@@ -91,6 +91,50 @@ def test_a_finished_run_without_its_checkpoint_is_not_trained_again(smoke_table2
     assert results["pending"] == {} and set(results["table2"]) == set(MODEL_ORDER)
 
 
+def test_more_seeds_are_trained_as_runs_of_their_own_beside_the_first(smoke_table2, tmp_path):
+    """``--seeds 2`` on a one-seed reproduction trains seed 1 of each method as a run of its own and
+    leaves seed 0 as it was; the table entry summarizes both seeds' metrics files, and every run keeps
+    its trained model, from which a run without its checkpoint is evaluated again."""
+    out = tmp_path / "seeds"
+    shutil.copytree(smoke_table2[0], out, ignore=shutil.ignore_patterns(".lock"))
+    key = EXPERIMENTS["table2"].settings[0].key
+    layout = Layout(out)
+    seed_zero = {name: (layout.run(EXPERIMENTS["table2"].settings[0], "node") / name).read_bytes() for name in ("history.jsonl", "metrics.json")}
+    assert main(["reproduce", "table2", "--preset", "smoke", "--out", str(out), "--seeds", "2", "--models", "node,clnn"]) == 0
+    setting = EXPERIMENTS["table2"].settings[0]
+    assert {name: (layout.run(setting, "node") / name).read_bytes() for name in seed_zero} == seed_zero
+    assert [seed for seed, _ in layout.seed_runs(setting, "node")] == [0, 1]
+    assert layout.run(setting, "node", 1) == out / "runs" / key / "node-seed1"
+    second = read_checkpoint_header(layout.run(setting, "node", 1) / CHECKPOINT)
+    assert second["config"]["seed"] == 1 and second["config"]["seeds"] == 1 and second["step"] == preset("smoke").steps
+    results = json.loads((out / "results.json").read_text())
+    for model in ("node", "clnn"):
+        per_seed = [json.loads((layout.run(setting, model, seed) / "metrics.json").read_text()) for seed in (0, 1)]
+        entry = results["table2"][model]
+        assert entry["seeds"] == [0, 1]
+        for metric in ("mse_q", "mse_e"):
+            means = np.array([m[metric]["mean"] for m in per_seed])
+            assert entry[f"{metric}_across_seeds"]["mean"] == pytest.approx(means.mean(), rel=1e-12)
+            assert entry[f"{metric}_across_seeds"]["std"] == pytest.approx(means.std(), rel=1e-12)
+            assert entry[metric] == per_seed[0][metric]  # the per-trajectory statistics shown are seed 0's
+        assert per_seed[0][metric] != per_seed[1][metric]
+    assert "mse_q_across_seeds" not in results["table2"]["mdann"]  # a method given one seed keeps one
+    assert json.loads((out / "reproduce.json").read_text())["seeds"] == 2
+    assert "Across seeds" in (out / "report.md").read_text()
+    # the model file of a run without its checkpoint (a fresh clone) scores it again, untrained
+    run = layout.run(setting, "clnn", 1)
+    metrics = json.loads((run / "metrics.json").read_text())
+    history = (run / "history.jsonl").read_bytes()
+    (run / CHECKPOINT).unlink()
+    (run / "metrics.json").unlink()
+    assert main(["reproduce", "table2", "--preset", "smoke", "--out", str(out), "--seeds", "2", "--models", "node,clnn"]) == 0
+    assert (run / "history.jsonl").read_bytes() == history and not (run / CHECKPOINT).exists()
+    again = json.loads((run / "metrics.json").read_text())
+    assert {k: again[k] for k in ("mse_q", "mse_e", "trained_steps")} == {k: metrics[k] for k in ("mse_q", "mse_e", "trained_steps")}
+    # fewer seeds than the directory holds is refused
+    assert main(["reproduce", "table2", "--preset", "smoke", "--out", str(out)]) == 2
+
+
 def test_a_sitting_records_the_commit_of_its_source(smoke_table2):
     out, _ = smoke_table2
     package = Path(mdann.__file__).resolve().parent
@@ -156,7 +200,7 @@ def test_unfinished_training_is_resumed_from_its_checkpoint(tmp_path):
     (setting,) = EXPERIMENTS["table1"].settings
     data = tmp_path / "data" / setting.key
     record = prepare_setting(setting, chosen, str(data), chosen.batch)
-    task = TrainingTask(setting, "node", str(data), str(tmp_path / "runs" / setting.key / "node"), chosen.steps, chosen.batch, 1,
+    task = TrainingTask(setting, "node", str(data), str(tmp_path / "runs" / setting.key / "node"), chosen.steps, chosen.batch, 0,
                         Integrator.from_json(record["integrator"]))
     from mdann.data import load_dataset
     from mdann.train import train
@@ -274,7 +318,7 @@ def _sweep_tasks(preset_name: str) -> list[TrainingTask]:
     chosen = preset(preset_name)
     integrator = Dopri5(rtol=1e-4, atol=1e-6, groups=5)
     return [
-        TrainingTask(setting, model, "", "", chosen.steps, chosen.batch, 1, integrator)
+        TrainingTask(setting, model, "", "", chosen.steps, chosen.batch, 0, integrator)
         for setting in EXPERIMENTS["stiffness"].settings
         for model in MODEL_ORDER
     ]
@@ -296,7 +340,7 @@ def test_datasets_go_first_but_not_to_a_second_worker_of_their_kind():
     queue = TaskQueue([PrepareTask(setting, chosen, "", chosen.batch) for setting in settings], slots=2)
     coupled, first_double = queue.take(0), queue.take(1)
     assert (coupled.setting.system, first_double.setting.system) == ("coupled-pendulum", "double-pendulum")
-    queue.add([TrainingTask(coupled.setting, "mdann", "", "", chosen.steps, chosen.batch, 1, RK4(1))])
+    queue.add([TrainingTask(coupled.setting, "mdann", "", "", chosen.steps, chosen.batch, 0, RK4(1))])
     assert isinstance(queue.take(0), TrainingTask)  # the double pendulum's datasets stay with slot 1
     assert all(isinstance(queue.take(1), PrepareTask) for _ in range(3))
 
@@ -489,3 +533,16 @@ def test_the_scheduler_runs_tasks_it_knows_nothing_about_on_any_executor():
     assert sorted(ran) == sorted([job.label for job in jobs] + ["prepare/after"])
     assert ran[0] == "prepare" or ran[1] == "prepare"  # the costliest goes first
     assert most[0] == 2  # two slots: the thread pool's two other threads stay idle
+
+
+def test_a_sweep_of_several_seeds_reports_each_cells_spread_across_its_seeds():
+    sweep = EXPERIMENTS["stiffness"]
+    one = {"mse_e": {"mean": 2.0, "std": 1.0}, "mse_q": {"mean": 0.1, "std": 0.05}}
+    table = {
+        "clnn": {"100": {**one, "seeds": [0, 1, 2], "mse_e_across_seeds": {"mean": 3.0, "std": 0.5}}},
+        "mdann": {"100": dict(one)},
+    }
+    text = "\n".join(sweep.markdown(table, [], 3, {}, {}, None))
+    assert "mean ± std across the seeds evaluated so far (of 3" in text
+    assert "| 100 | 3.000e+00 ± 5.00e-01 (3) | — | |" in text
+    assert "across the seeds" not in "\n".join(sweep.markdown(table, [], 1, {}, {}, None))

@@ -214,6 +214,15 @@ def export_model(run: str | Path, out: str | Path) -> dict[str, Any]:
     return record
 
 
+def read_model_header(path: str | Path) -> dict[str, Any] | None:
+    """The header of the model file at ``path`` once its contents match their SHA-256; None for a
+    missing, unreadable or corrupt file."""
+    try:
+        return _read_model_file(Path(path))[0]
+    except (MdannError, OSError):
+        return None
+
+
 def _read_model_file(path: Path) -> tuple[dict[str, Any], bytes]:
     if not path.is_file():
         raise MdannError(f"no model file at {path}")

@@ -155,7 +155,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--steps", type=_positive_int, default=D["steps"], help=f"optimizer steps (default {D['steps']})")
     train.add_argument("--batch", type=_positive_int, default=D["batch"], help=f"windows per step (default {D['batch']})")
     train.add_argument("--seed", type=_non_negative_int, default=D["seed"], help=f"model seed (default {D['seed']})")
-    train.add_argument("--seeds", type=_positive_int, default=D["seeds"], help=f"train seeds SEED..SEED+K-1 at once with jax.vmap (default {D['seeds']})")
+    train.add_argument("--seeds", type=_positive_int, default=D["seeds"], help=f"train seeds SEED..SEED+K-1 at once with jax.vmap, in one run (default {D['seeds']}; "
+                       "no faster than K runs of one seed each on a CPU)")
     train.add_argument("--lr", type=_positive_float, default=D["lr"], help=f"peak learning rate (default {short_number(D['lr'])})")
     train.add_argument("--weight-decay", type=float, default=D["weight_decay"], help=f"AdamW weight decay (default {short_number(D['weight_decay'])})")
     train.add_argument("--optimizer", choices=["adamw", "adam"], default=D["optimizer"])
@@ -249,7 +250,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="; ".join(f"{p.name}: {p.description}" for p in PRESETS.values()) + " (default quick)",
     )
     reproduce.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory")
-    reproduce.add_argument("--seeds", type=_positive_int, default=1, help="model seeds per method, trained at once (default 1)")
+    reproduce.add_argument("--seeds", type=_positive_int, default=1, help="model seeds per method: seeds 0..K-1, each trained as a run of its own (default 1); "
+                           "more seeds than OUT holds adds the missing ones")
     reproduce.add_argument(
         "--models", default=None, metavar="M1,M2", help="comma-separated subset of the methods (default: all four)"
     )

@@ -85,6 +85,12 @@ def _value(stats: dict[str, float] | None, mark: str = "") -> str:
     return f"{stats['mean']:.3e} ± {stats['std']:.2e}{mark}"
 
 
+def _seed_cell(entry: dict[str, Any], key: str) -> str:
+    """``mean ± std (seeds)`` of ``key`` across the seeds of a cell, ``—`` for a cell of one seed."""
+    summary = entry.get(f"{key}_across_seeds")
+    return "—" if summary is None else f"{_value(summary)} ({len(entry.get('seeds', []))})"
+
+
 def _cell(stats: dict[str, Any] | None) -> str:
     """A console table's ``mean ± std``."""
     return "—" if not stats or stats.get("mean") is None else f"{stats['mean']:.2e} ± {stats['std']:.1e}"
@@ -332,13 +338,15 @@ class MethodTable(AbstractExperiment):
         lines.append("")
         lines += _carried_note(list(table.values()), carried_source)
         if seeds > 1:
-            lines += ["Across seeds (mean ± std of the per-seed trajectory means):", "",
-                      "| method | MSE_q | MSE_E | MSE_q first 5 s | MSE_E first 5 s |", "|---|---|---|---|---|"]
+            lines += [f"Across seeds (mean ± std over the seeds evaluated so far, of {seeds}, of each seed's mean over the test "
+                      "trajectories; the table above shows the lowest seed's mean ± std over trajectories):", "",
+                      "| method | seeds | MSE_q | MSE_E | MSE_q first 5 s | MSE_E first 5 s |", "|---|---|---|---|---|---|"]
             for model in MODEL_ORDER:
                 entry = table.get(model, {})
                 if "mse_q_across_seeds" in entry:
                     lines.append(
-                        f"| {LABELS[model]} | " + " | ".join(_value(entry.get(f"{k}_across_seeds")) for k in ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s")) + " |"
+                        f"| {LABELS[model]} | {', '.join(str(seed) for seed in entry.get('seeds', []))} | "
+                        + " | ".join(_value(entry.get(f"{k}_across_seeds")) for k in ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s")) + " |"
                     )
             lines.append("")
         lines += [f"![{file}](figures/{file})" for file in files]
@@ -447,6 +455,13 @@ class ParameterSweep(AbstractExperiment):
                 lines.append(f"| {value:g} | " + " | ".join(cells) + f" | {_value(floor.get(f'{value:g}', {}).get(key))} |")
             lines.append("")
         lines += [FLOOR_NOTE.replace("The last row", "The last column"), ""]
+        if seeds > 1:
+            lines += [f"MSE_E (J², 15 s), mean ± std across the seeds evaluated so far (of {seeds}; their number in brackets) "
+                      "of each seed's mean over test trajectories; the tables above show the lowest seed's:", "", header, rule]
+            for value in values:
+                cells = [_seed_cell(table[m].get(f"{value:g}", {}), "mse_e") for m in MODEL_ORDER if m in table]
+                lines.append(f"| {value:g} | " + " | ".join(cells) + " | |")
+            lines.append("")
         for name in EXTRA_EVALUATIONS:
             evaluated = [by_value[f"{v:g}"] for by_value in [*table.values(), floor] for v in values if name in by_value.get(f"{v:g}", {})]
             if not evaluated:

@@ -24,7 +24,7 @@ from mdann.catalog import EVALUATION_NAMES, evaluation_files, require_same_names
 from mdann.data import Dataset, Trajectories
 from mdann.mechanics import AbstractMechanicalSystem
 from mdann.models import ConstrainedLagrangian, body_masses, cast_floating, per_body_masses, true_dynamics
-from mdann.results import Metrics
+from mdann.results import Metrics, across_seeds
 from mdann.rollout import Dopri5, Integrator, RK4, rollout_batch
 from mdann.simulate import require_float64
 
@@ -186,23 +186,6 @@ def _learned_energy_mse(model: ConstrainedLagrangian, truth: Trajectories, q_hat
     return float(np.mean(np.where(finite, errors.mean(axis=1), np.inf)))
 
 
-def across_seeds(per_seed: list[Metrics], first_seed: int) -> dict[str, Any]:
-    """Table entries of several seeds: mean ± std across seeds of each seed's trajectory-mean, and
-    the pooled failure counts. The trajectory-level entries of the result are those of the first seed."""
-    keys = ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s")
-    summary: dict[str, Any] = {
-        "seeds": [first_seed + i for i in range(len(per_seed))],
-        "failed_rollouts": int(sum(m.failed_rollouts for m in per_seed)),
-        "fallback_rollouts": int(sum(m.fallback_rollouts for m in per_seed)),
-        "max_constraint_violation": float(max(m.max_constraint_violation for m in per_seed)),
-    }
-    for key in keys:
-        means = np.array([m.statistic(key).mean for m in per_seed])
-        summary[f"{key}_across_seeds"] = _mean_std(means)
-    summary["per_seed"] = [{key: m.statistic(key).to_json() for key in keys} for m in per_seed]
-    return summary
-
-
 METRICS_FILE, CURVES_FILE = evaluation_files("spec")
 TIGHT_METRICS_FILE, TIGHT_CURVES_FILE = evaluation_files("tight")
 
@@ -268,24 +251,26 @@ def evaluate_model(
     per_seed = [evaluate(one, dataset, model_name=config["model"], integrator=integrator) for one in unstack_models(model, seeds)]
     metrics, curves = per_seed[0]
     if seeds > 1:
-        metrics = Metrics.from_json({**metrics.to_json(), **across_seeds([m for m, _ in per_seed], config["seed"])})
+        seed_numbers = [config["seed"] + i for i in range(seeds)]
+        metrics = Metrics.from_json({**metrics.to_json(), **across_seeds([m for m, _ in per_seed], seed_numbers)})
     trained_steps = header.get("step", header.get("trained_steps"))
     return dataclasses.replace(metrics, run=str(source), trained_steps=trained_steps, dataset_fingerprint=dataset.fingerprint), curves
 
 
 def evaluate_run(
-    run: str | Path, dataset: Dataset, *, integrator: Integrator = EVALUATION_INTEGRATOR, recorded_as: str | None = None
+    run: str | Path, dataset: Dataset, *, integrator: Integrator = EVALUATION_INTEGRATOR, recorded_as: str | None = None,
+    source: str | Path | None = None,
 ) -> Metrics:
-    """Evaluate the last checkpoint of run directory ``run`` on ``dataset`` (:func:`evaluate_model`)
+    """Evaluate the last checkpoint of run directory ``run`` (or the model file ``source``, such as
+    the run's exported model once its checkpoint is gone) on ``dataset`` (:func:`evaluate_model`)
     and write its metrics and curves (of the first seed) into it: ``metrics.json`` and
     ``curves.npz`` for the protocol's solver, ``metrics_tight.json`` and ``curves_tight.npz`` for
     :data:`TIGHT_EVALUATION_INTEGRATOR`. The metrics name the run ``recorded_as`` when given (where
     the run lives for whoever asked, when it is evaluated elsewhere: a Ray task's scratch copy)."""
     run = Path(run)
     metrics_file, curves_file = output_files(integrator)
-    metrics, curves = evaluate_model(run, dataset, integrator=integrator)
-    if recorded_as is not None:
-        metrics = dataclasses.replace(metrics, run=recorded_as)
+    metrics, curves = evaluate_model(run if source is None else source, dataset, integrator=integrator)
+    metrics = dataclasses.replace(metrics, run=str(run) if recorded_as is None else recorded_as)
     _io.atomic_write_bytes(run / curves_file, _io.npz_bytes(curves))
     _io.atomic_write_json(run / metrics_file, metrics.to_json())
     return metrics

@@ -43,7 +43,7 @@ from mdann.experiments import (  # noqa: F401  (re-exported: the runner's public
     resolve_experiments,
 )
 from mdann.report import write_outputs
-from mdann.runs import CARRIED_FILE, INTEGRATOR_FILE, STATE_FILE, Layout, carried_entry, read_carried
+from mdann.runs import CARRIED_FILE, INTEGRATOR_FILE, MODEL_FILE, STATE_FILE, Layout, carried_entry, read_carried
 from mdann.rollout import Dopri5, Integrator
 from mdann.ray_executor import RayCluster, RayExecutor
 from mdann.workers import rebased, run_tasks, worker_pool, worker_task
@@ -76,7 +76,7 @@ class TrainingTask:
     run: str
     steps: int
     batch: int
-    seeds: int
+    seed: int  # the training's seed: a reproduction with --seeds K trains seeds 0 … K−1 as separate tasks
     integrator: Integrator
     evaluations: tuple[str, ...] = ("spec",)  # names of metrics.EVALUATIONS
     floor: tuple[tuple[str, Any], ...] = ()  # the integrator's floor (its items), measured when the dataset was prepared
@@ -84,7 +84,7 @@ class TrainingTask:
 
     @property
     def label(self) -> str:
-        return f"{self.setting.key} · {self.model}"
+        return f"{self.setting.key} · {self.model}" + (f" · seed {self.seed}" if self.seed else "")
 
     @property
     def estimated_seconds(self) -> float:
@@ -214,7 +214,7 @@ def training_config(task: TrainingTask):
         model=task.model,
         steps=task.steps,
         batch=task.batch,
-        seeds=task.seeds,
+        seed=task.seed,
         integrator=task.integrator.method,
         substeps=getattr(task.integrator, "substeps", 1),
         rtol=task.integrator.rtol if isinstance(task.integrator, Dopri5) else None,
@@ -226,10 +226,12 @@ def training_config(task: TrainingTask):
 
 @worker_task
 def train_and_evaluate(task: TrainingTask) -> dict[str, Any]:
-    """Train ``task.model`` (resuming a checkpoint, skipping a finished run), then evaluate it
-    (with each of ``task.evaluations``) unless the metrics on disk already
-    score this checkpoint. A run whose checkpoint is missing but whose metrics score the full
-    training (a fresh clone: checkpoints are not committed) counts as finished."""
+    """Train ``task.model`` (resuming a checkpoint, skipping a finished run), export the trained model
+    into the run directory (``model.eqx``: weights only, kept under git), then evaluate it (with
+    each of ``task.evaluations``) unless the metrics on disk already score this training. A run
+    whose checkpoint is missing (a fresh clone: checkpoints are not committed) but whose model file
+    holds the full training is not trained again: what its metrics lack is evaluated from that file."""
+    from mdann.checkpoint import export_model, read_model_header
     from mdann.data import load_dataset
     from mdann.metrics import EVALUATIONS, Evaluation, evaluate_run
     from mdann.train import train
@@ -237,29 +239,37 @@ def train_and_evaluate(task: TrainingTask) -> dict[str, Any]:
     run = Path(task.run)
     dataset = load_dataset(task.data)
     evaluations = [EVALUATIONS[name] for name in task.evaluations]
+    model_file = run / MODEL_FILE
 
     def scored(evaluation: Evaluation) -> bool:
         return evaluation.is_current(_io.read_json_or_none(run / evaluation.metrics_file), dataset, task.steps)
+
+    def finished_model_file() -> bool:
+        header = read_model_header(model_file)
+        return header is not None and header.get("trained_steps") == task.steps and header.get("dataset_fingerprint") == dataset.fingerprint
 
     step = _checkpoint_step(run)
     if step is None and evaluations and all(scored(evaluation) for evaluation in evaluations):
         # A finished run whose checkpoint is gone (checkpoints are not kept under git): its metrics
         # score all task.steps on this dataset, so there is nothing to train or evaluate again.
         return {"label": task.label, "evaluated": False, "trained": False}
+    from_file = step is None and finished_model_file()
     run.mkdir(parents=True, exist_ok=True)
     log = (run / "train.log").open("a")
     trained = False
     try:
-        if step is None or step < task.steps:
+        if not from_file and (step is None or step < task.steps):
             train(dataset, training_config(task), run, resume=step is not None, report=lambda line: print(line, file=log, flush=True),
                   progress=False, integrator=(task.integrator, dict(task.floor)) if task.floor else None)
             trained = True
     finally:
         log.close()
+    if not from_file and (trained or not finished_model_file()):
+        export_model(run, model_file)
     evaluated = False
     for evaluation in evaluations:
         if trained or not scored(evaluation):
-            evaluate_run(run, dataset, integrator=evaluation.integrator, recorded_as=task.recorded_run)
+            evaluate_run(run, dataset, integrator=evaluation.integrator, recorded_as=task.recorded_run, source=model_file)
             evaluated = True
     return {"label": task.label, "evaluated": evaluated, "trained": trained}
 
@@ -356,7 +366,10 @@ def run_mast_task(task: MastTask) -> dict[str, Any]:
 # The driver
 
 
-def _read_state(out: Path, preset: Preset, seeds: int) -> dict[str, Any]:
+def _read_state(out: Path, preset: Preset, seeds: int, *, add_seeds: bool = False) -> dict[str, Any]:
+    """``reproduce.json`` of ``out`` (a fresh record without one). It must hold ``preset`` with
+    ``seeds`` seeds or, with ``add_seeds`` (a sitting that trains), fewer: the sitting then adds the
+    missing seeds' trainings and the record counts ``seeds``."""
     path = out / STATE_FILE
     if not path.exists():
         return {"preset": preset.name, "seeds": seeds, "sittings": []}
@@ -364,12 +377,16 @@ def _read_state(out: Path, preset: Preset, seeds: int) -> dict[str, Any]:
         state = json.loads(path.read_text())
     except json.JSONDecodeError:
         raise MdannError(f"{path} is not valid JSON; remove it (the runs are kept) and run again") from None
-    if state.get("preset") != preset.name or state.get("seeds") != seeds:
+    held = state.get("seeds")
+    if state.get("preset") != preset.name:
         raise MdannError(
-            f"{out} holds a reproduction with preset {state.get('preset')!r} and {state.get('seeds')} seed(s); "
+            f"{out} holds a reproduction with preset {state.get('preset')!r} and {held} seed(s); "
             f"choose another --out for preset {preset.name!r} with {seeds} seed(s)"
         )
-    return state
+    if held != seeds and not (add_seeds and isinstance(held, int) and held < seeds):
+        raise MdannError(f"{out} holds a reproduction with {held} seed(s); give --seeds {held}"
+                         + (" (or more, to train more seeds)" if add_seeds else ""))
+    return {**state, "seeds": seeds}
 
 
 def _progress_of(task: TrainingTask) -> int:
@@ -513,7 +530,8 @@ def _run_sitting(
     ``workers`` or on the Ray ``cluster`` (all but the ``carried`` cells); ``trained_models`` are the
     methods each setting trains. Returns the prepared settings' records, the failures and the number
     of tasks run at once."""
-    kept = {setting: carried_models(carried, out, setting, trained_models[setting]) for setting in settings}
+    # a carried entry summarizes one seed's training: a reproduction with several seeds trains every one
+    kept = {setting: carried_models(carried, out, setting, trained_models[setting]) if seeds == 1 else [] for setting in settings}
     for setting, models in kept.items():
         if models:
             say(f"  {setting.key}: kept from {out / CARRIED_FILE}, not trained: {', '.join(models)}")
@@ -525,23 +543,25 @@ def _run_sitting(
                     setting=setting,
                     model=model,
                     data=str(Layout(out).data(setting)),
-                    run=str(Layout(out).run(setting, model)),
+                    run=str(Layout(out).run(setting, model, seed)),
                     steps=chosen.steps,
                     batch=chosen.batch,
-                    seeds=seeds,
+                    seed=seed,
                     integrator=Integrator.from_json(record["integrator"]),
                     evaluations=chosen.evaluations,
                     floor=tuple(record["floor"].items()),
                 )
                 for model in trained_models[setting]
                 if model not in kept[setting]
+                for seed in range(seeds)
             ]
 
         say(f"preparing {len(settings)} dataset(s) in {out / 'data'}")
         prepares = [PrepareTask(s, chosen, str(Layout(out).data(s)), chosen.batch) for s in settings]
-        trained = sum(len(trained_models[s]) - len(kept[s]) for s in settings)
+        trained = sum(len(trained_models[s]) - len(kept[s]) for s in settings) * seeds
         if trained:
-            say(f"training and evaluating {trained} model(s) with {described}, each once its dataset is ready")
+            each_seed = f" ({seeds} seeds each)" if seeds > 1 else ""
+            say(f"training and evaluating {trained} model(s){each_seed} with {described}, each once its dataset is ready")
         masts = _mast_tasks(chosen, out) if any(EXPERIMENTS[name].deploys_mast for name in names) else []
         if masts:
             say(f"deploying the scissor mast: {', '.join(task.label for task in masts)}")
@@ -636,7 +656,7 @@ def reproduce(
     started = time.perf_counter()
     carried = read_carried(Layout(out))
     with _io.DirectoryLock(out):
-        state = _read_state(out, chosen, seeds)
+        state = _read_state(out, chosen, seeds, add_seeds=True)
         trained_models = {setting: _methods_of(setting, names, models) for setting in settings}
         began = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
         try:

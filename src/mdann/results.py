@@ -106,4 +106,29 @@ class Metrics:
         return Statistic.from_json(value)
 
 
-__all__ = ["KEY_ORDER", "Metrics", "Statistic"]
+SEED_KEYS = ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s")  # the errors summarized across seeds
+
+
+def across_seeds(per_seed: list[Metrics], seeds: list[int]) -> dict[str, Any]:
+    """The entries that summarize several seeds of one cell: mean ± std across seeds (population std)
+    of each seed's trajectory-mean of :data:`SEED_KEYS`, each seed's own statistics, the pooled
+    failure counts and the largest constraint violation. A non-finite seed mean makes its summary ``inf``."""
+    summary: dict[str, Any] = {
+        "seeds": list(seeds),
+        "failed_rollouts": int(sum(m.failed_rollouts for m in per_seed)),
+        "fallback_rollouts": int(sum(m.fallback_rollouts for m in per_seed)),
+        "max_constraint_violation": float(max(m.max_constraint_violation for m in per_seed)),
+    }
+    for key in SEED_KEYS:
+        means = [m.statistic(key).mean for m in per_seed]
+        if all(math.isfinite(value) for value in means):
+            mean = math.fsum(means) / len(means)
+            std = math.sqrt(math.fsum((value - mean) ** 2 for value in means) / len(means))
+        else:
+            mean = std = math.inf
+        summary[f"{key}_across_seeds"] = {"mean": mean, "std": std}
+    summary["per_seed"] = [{key: m.statistic(key).to_json() for key in SEED_KEYS} for m in per_seed]
+    return summary
+
+
+__all__ = ["KEY_ORDER", "SEED_KEYS", "Metrics", "Statistic", "across_seeds"]

@@ -21,6 +21,7 @@ from mdann.errors import MdannError
 
 STATE_FILE = "reproduce.json"
 INTEGRATOR_FILE = "training_integrator.json"
+MODEL_FILE = "model.eqx"  # a finished run's trained model, weights only (mdann export), kept under git
 NOTES_FILE = "notes.md"
 
 
@@ -45,7 +46,8 @@ class Layout:
     """Every path of a reproduction directory ``root``::
 
         root/data/<setting>/              dataset, training_integrator.json, evaluation_floor/
-        root/runs/<setting>/<model>/      checkpoint, history, run.json, metrics, curves
+        root/runs/<setting>/<model>/      checkpoint, history, run.json, model.eqx, metrics, curves (seed 0)
+        root/runs/<setting>/<model>-seed<k>/   the same for seed k ≥ 1 of a reproduction with --seeds
         root/mast/n=<units>/<control>.json
         root/figures/, report.md, results.json, reproduce.json, notes.md, carried.json
     """
@@ -64,8 +66,21 @@ class Layout:
 
         return self.data(setting) / FLOOR_DIRECTORY
 
-    def run(self, setting: Setting, model: str) -> Path:
-        return self.root / "runs" / setting.key / model
+    def run(self, setting: Setting, model: str, seed: int = 0) -> Path:
+        """The run directory of ``model``'s training with ``seed`` on ``setting``."""
+        return self.root / "runs" / setting.key / (model if seed == 0 else f"{model}{SEED_SUFFIX}{seed}")
+
+    def seed_runs(self, setting: Setting, model: str) -> list[tuple[int, Path]]:
+        """``(seed, run directory)`` of every seed of ``model`` on ``setting`` that has a directory, by seed."""
+        directory = self.root / "runs" / setting.key
+        found = [(0, self.run(setting, model))] if self.run(setting, model).is_dir() else []
+        prefix = f"{model}{SEED_SUFFIX}"
+        if directory.is_dir():
+            for path in directory.iterdir():
+                suffix = path.name[len(prefix):] if path.name.startswith(prefix) else ""
+                if path.is_dir() and suffix.isdigit() and int(suffix) > 0 and path.name == f"{prefix}{int(suffix)}":
+                    found.append((int(suffix), path))
+        return sorted(found)
 
     @property
     def mast_directory(self) -> Path:
@@ -97,6 +112,9 @@ class Layout:
     @property
     def carried(self) -> Path:
         return self.root / CARRIED_FILE
+
+
+SEED_SUFFIX = "-seed"  # runs/<setting>/<model>-seed<k>: seed k ≥ 1 of a cell
 
 
 TABLE_KEYS = ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s", "mse_v", "mse_state", "mse_q_body_summed")
@@ -152,20 +170,49 @@ def carried_mark(entry: dict[str, Any]) -> str:
 
 
 def has_metrics(layout: Layout, setting: Setting, model: str) -> bool:
-    """Whether the run of ``model`` on ``setting`` has been evaluated (its ``metrics.json`` is readable)."""
-    return _io.read_json_or_none(layout.run(setting, model) / evaluation_files(PRIMARY_EVALUATION)[0]) is not None
+    """Whether some seed's run of ``model`` on ``setting`` has been evaluated (its ``metrics.json`` is readable)."""
+    return bool(_evaluated_seeds(layout, setting, model))
+
+
+def _evaluated_seeds(layout: Layout, setting: Setting, model: str) -> list[tuple[int, Path, dict[str, Any]]]:
+    """``(seed, run directory, metrics record)`` of every evaluated seed of a cell, by seed."""
+    found = []
+    for seed, run in layout.seed_runs(setting, model):
+        metrics = _io.read_json_or_none(run / evaluation_files(PRIMARY_EVALUATION)[0])
+        if metrics is not None:
+            found.append((seed, run, metrics))
+    return found
 
 
 def run_entry(layout: Layout, setting: Setting, model: str, carried: dict[str, Any] | None = None) -> dict[str, Any] | None:
-    """The results entry of one run: from its metrics, else carried (None when it has neither)."""
-    run = layout.run(setting, model)
-    metrics = _io.read_json_or_none(run / evaluation_files(PRIMARY_EVALUATION)[0])
-    if metrics is None:
+    """The results entry of one cell: from its runs' metrics, else carried (None when it has neither).
+
+    With one evaluated seed, that run's entry. With several (a reproduction with ``--seeds``), the
+    entry of the lowest seed, whose per-trajectory statistics, curves and training times the tables
+    and figures show, plus the across-seed summaries of every evaluated seed
+    (:func:`mdann.results.across_seeds`): ``seeds``, ``<error>_across_seeds``, ``per_seed``, and
+    the failures and largest constraint violation pooled over seeds."""
+    evaluated = _evaluated_seeds(layout, setting, model)
+    if not evaluated:
         return None if carried is None else carried_entry(carried, setting, model)
+    _, run, metrics = evaluated[0]
+    entry = _single_run_entry(run, metrics)
+    if len(evaluated) > 1:
+        from mdann.results import Metrics, across_seeds
+
+        per_seed = [Metrics.from_json(record, str(path)) for _, path, record in evaluated]
+        entry.update(across_seeds(per_seed, [seed for seed, _, _ in evaluated]))
+    elif evaluated[0][0] != 0:
+        entry["seeds"] = [evaluated[0][0]]
+    return entry
+
+
+def _single_run_entry(run: Path, metrics: dict[str, Any]) -> dict[str, Any]:
+    """The results entry of one run directory from its ``metrics`` record, its other evaluations and its training summary."""
     entry: dict[str, Any] = {key: metrics[key] for key in TABLE_KEYS + SCALAR_KEYS if key in metrics}
-    for key in ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s"):
-        if f"{key}_across_seeds" in metrics:
-            entry[f"{key}_across_seeds"] = metrics[f"{key}_across_seeds"]
+    for key in ("seeds", "mse_q_across_seeds", "mse_e_across_seeds", "mse_q_5s_across_seeds", "mse_e_5s_across_seeds", "per_seed"):
+        if key in metrics:  # a run of several seeds trained at once (mdann train --seeds)
+            entry[key] = metrics[key]
     if "mass_ratios" in metrics:
         entry["mass_ratios"] = metrics["mass_ratios"]
     entry.update(extra_evaluation_entries(run))
