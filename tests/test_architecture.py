@@ -21,7 +21,7 @@ FLOORS = (  # lowest first; keep in step with docs/architecture.md
     ("mdann.train", "mdann.control", "mdann.metrics"),
     ("mdann.runs", "mdann.figures", "mdann.tensorboard_export"),
     ("mdann.experiments",),
-    ("mdann.report",),
+    ("mdann.report", "mdann.claims"),
     ("mdann.reproduce",),
     ("mdann.cli", "mdann.__main__", "mdann"),
 )

@@ -53,6 +53,7 @@ def test_smoke_writes_report_results_and_figures(smoke_table2, capsys):
         assert (out / "figures" / name).read_bytes()[:8] == PNG_MAGIC
         assert f"figures/{name}" in report
     assert results["pending"] == {}  # a complete reproduction waits for nothing
+    assert "## The paper's claims, judged" in report and [c["claim"][:7] for c in results["claims"]][:2] == ["Table 2"] * 2
     floor = results["evaluation_floor"]["table2"]  # the exact dynamics through the same evaluation solver
     assert floor["n_trajectories"] == preset("smoke").n_test
     assert floor["mse_q"]["mean"] < min(entry["mse_q"]["mean"] for entry in results["table2"].values())

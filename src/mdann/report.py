@@ -8,7 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from mdann import _io
+from mdann import _io, claims
 from mdann.config import short_number, training_defaults
 from mdann.experiments import EXPERIMENTS
 from mdann.runs import Layout, read_carried
@@ -113,6 +113,8 @@ def markdown(results: dict[str, Any], names: list[str], context: dict[str, Any],
             results.get(name, {}), written.get(name, []), context["seeds"], results["pending"].get(name, {}),
             results["evaluation_floor"].get(name, {}), results.get("carried_from"),
         )
+    if results.get("claims"):
+        lines += claims.markdown([claims.Claim(**row) for row in results["claims"]])
     if notes:
         lines += ["## Discussion", "", notes.strip(), ""]
     return "\n".join(lines)
@@ -141,6 +143,7 @@ def write_outputs(out: Path, names: list[str], context: dict[str, Any]) -> dict[
     }
     if carried["cells"]:
         results["carried_from"] = carried["source"]
+    results["claims"] = [claim.to_json() for claim in claims.evaluate_claims(results, names)]
     written = {name: EXPERIMENTS[name].draw_figures(layout, tables[name], per_trajectory[name]) for name in names}
     notes = layout.notes.read_text() if layout.notes.exists() else None
     _io.atomic_write_json(layout.results, results)

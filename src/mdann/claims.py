@@ -1,0 +1,262 @@
+"""The paper's claims set against a reproduction's results: for each claim our evidence, the statistic
+it rests on, and a verdict — ``reproduced``, ``not reproduced`` or ``not testable here`` — decided by a
+stated rule, never by hand, so that the table follows the results as seeds and sittings are added.
+
+The rules (also printed under the table, :data:`RULES`):
+
+- a reported value is reproduced when ours is at most the paper's mean plus its ± (both read as over
+  test trajectories), so matching and beating the paper both count;
+- a ranking or a trend is reproduced when it holds for the mean of every seed evaluated;
+- energy errors are read from the tight evaluation where a cell has one (the protocol's solver leaves
+  an error of its own, the exact dynamics' floor, that hides the better models' errors).
+
+Importable without JAX; reads only the ``results.json`` contents that :mod:`mdann.report` assembles.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from mdann import paper
+from mdann.catalog import LABELS, MODEL_NAMES
+
+REPRODUCED, NOT_REPRODUCED, NOT_TESTABLE = "reproduced", "not reproduced", "not testable here"
+TIGHT = "tight"
+
+RULES = (
+    "Verdicts follow fixed rules: a reported value is reproduced when ours is at most the paper's mean plus its ± "
+    "(matching or beating it); a ranking or trend when it holds for every evaluated seed's mean; energy errors come "
+    "from the tight solver where a cell has it, since the protocol's solver alone leaves the exact dynamics' floor in "
+    "every entry. Means are over test trajectories; with several seeds, the mean across seeds of each seed's mean."
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class Claim:
+    """One row of the claims table."""
+
+    claim: str
+    evidence: str
+    statistic: str
+    verdict: str
+
+    def to_json(self) -> dict[str, str]:
+        return dataclasses.asdict(self)
+
+
+def _seed_means(entry: dict[str, Any], key: str) -> dict[int, float]:
+    """Each evaluated seed's mean of ``key`` (the protocol's evaluation), by seed number."""
+    seeds = entry.get("seeds")
+    per_seed = entry.get("per_seed")
+    if seeds and per_seed and len(seeds) == len(per_seed):
+        return {int(seed): float(values[key]["mean"]) for seed, values in zip(seeds, per_seed) if values[key]["mean"] is not None}
+    return {int(seeds[0]) if seeds else 0: _mean(entry.get(key))}
+
+
+def _mean(statistic: dict[str, Any] | None) -> float:
+    return float("inf") if not statistic or statistic.get("mean") is None else float(statistic["mean"])
+
+
+def _value(entry: dict[str, Any], key: str) -> tuple[float, str]:
+    """The value of ``key`` a claim is judged on, and how it was read: the tight evaluation's mean for
+    an energy error where the entry has one (the lowest seed's), else the across-seed mean where there
+    are several seeds, else the mean over test trajectories of the one seed."""
+    several = f"{key}_across_seeds" in entry
+    if key.startswith("mse_e") and TIGHT in entry and entry[TIGHT].get(key):
+        return _mean(entry[TIGHT][key]), "tight solver" + (", lowest seed" if several else "")
+    if several:
+        return _mean(entry[f"{key}_across_seeds"]), f"mean of {len(entry.get('seeds', []))} seeds"
+    return _mean(entry.get(key)), "one seed"
+
+
+def _orders_by_seed(table: dict[str, Any], key: str) -> dict[int, list[str]] | None:
+    """Per seed evaluated for every method, the methods from the largest error to the smallest; with
+    a tight evaluation (one seed) the one order of its means. None when a method is missing."""
+    if any(model not in table for model in MODEL_NAMES):
+        return None
+    if key.startswith("mse_e") and all(TIGHT in table[m] and table[m][TIGHT].get(key) for m in MODEL_NAMES):
+        means = {m: {0: _mean(table[m][TIGHT][key])} for m in MODEL_NAMES}
+    else:
+        means = {m: _seed_means(table[m], key) for m in MODEL_NAMES}
+    common = set.intersection(*(set(by_seed) for by_seed in means.values()))
+    return {seed: sorted(MODEL_NAMES, key=lambda m: -means[m][seed]) for seed in sorted(common)}
+
+
+def _format(value: float) -> str:
+    return "—" if value != value or value == float("inf") else f"{value:.2e}"
+
+
+def _ranking(table_name: str, title: str, results: dict[str, Any]) -> Claim:
+    table = results.get(table_name, {})
+    worst_to_best = " > ".join(LABELS[m] for m in MODEL_NAMES)
+    claim = f"{title}: the methods rank {worst_to_best} (worst to best) on MSE_q and on MSE_E"
+    orders = {key: _orders_by_seed(table, key) for key in ("mse_q", "mse_e")}
+    if any(order is None or not order for order in orders.values()):
+        return Claim(claim, "not every method has been evaluated", "—", NOT_TESTABLE)
+    held = all(order == list(MODEL_NAMES) for by_seed in orders.values() for order in by_seed.values())
+
+    def shown(key: str, name: str) -> str:
+        by_seed = orders[key]
+        first = next(iter(by_seed.values()))
+        agree = all(order == first for order in by_seed.values())
+        return f"{name} " + " > ".join(LABELS[m] for m in first) + ("" if agree else " (the seeds disagree)")
+
+    seeds = max(len(by_seed) for by_seed in orders.values())
+    tight = len(orders["mse_e"]) == 1 and all(TIGHT in table[m] and table[m][TIGHT].get("mse_e") for m in MODEL_NAMES)
+    statistic = "means over test trajectories, ordered per seed" + (f" ({seeds} seeds)" if seeds > 1 else "") + \
+        ("; MSE_E by the tight solver" if tight else "")
+    return Claim(claim, f"ours: {shown('mse_q', 'MSE_q')}; {shown('mse_e', 'MSE_E')}", statistic, REPRODUCED if held else NOT_REPRODUCED)
+
+
+def _reported_values(table_name: str, title: str, results: dict[str, Any], reported: dict[str, Any],
+                     notes: dict[str, str] | None = None) -> list[Claim]:
+    notes = notes or {}
+    rows = []
+    table = results.get(table_name, {})
+    for model in MODEL_NAMES:
+        values = reported[model]
+        claim = f"{title}, {LABELS[model]}: MSE_q {values['mse_q'][0]:.3e} ± {values['mse_q'][1]:.2e} m², " \
+                f"MSE_E {values['mse_e'][0]:.3e} ± {values['mse_e'][1]:.2e} J²"
+        entry = table.get(model)
+        if entry is None:
+            rows.append(Claim(claim, "not evaluated yet", "—", NOT_TESTABLE))
+            continue
+        parts, failed, readings = [], [], []
+        for key, name in (("mse_q", "MSE_q"), ("mse_e", "MSE_E")):
+            ours, reading = _value(entry, key)
+            readings.append(f"{name}: {reading}")
+            mean, spread = values[key]
+            parts.append(f"{name} {_format(ours)} ({ours / mean:.2g}× the paper's)")
+            if not ours <= mean + spread:
+                failed.append(name)
+        verdict = REPRODUCED if not failed else f"{NOT_REPRODUCED} ({' and '.join(failed)})"
+        rows.append(Claim(claim + notes.get(model, ""), "ours: " + ", ".join(parts), "means over test trajectories; " + "; ".join(readings), verdict))
+    return rows
+
+
+def _sweep_values(results: dict[str, Any], model: str) -> tuple[list[float], list[float], set[str]] | None:
+    """The masses and MSE_E values of ``model`` in the stiffness sweep (None unless every mass has one)."""
+    by_mass = results.get("stiffness", {}).get(model)
+    if not by_mass:
+        return None
+    masses = sorted(float(m) for m in by_mass)
+    readings = [_value(by_mass[f"{m:g}"], "mse_e") for m in masses]
+    return masses, [value for value, _ in readings], {reading for _, reading in readings}
+
+
+def _energy_grows(results: dict[str, Any]) -> Claim:
+    claim = "Figure 7: the energy error grows with m2 (100 to 400 kg)"
+    sweeps = {model: _sweep_values(results, model) for model in MODEL_NAMES}
+    complete = {m: s for m, s in sweeps.items() if s is not None and len(s[0]) >= 2}
+    if len(complete) < len(MODEL_NAMES):
+        return Claim(claim, "not every method has been evaluated at every mass", "—", NOT_TESTABLE)
+    grows = {m: all(b > a for a, b in zip(values, values[1:])) for m, (_, values, _) in complete.items()}
+    evidence = "; ".join(f"{LABELS[m]} " + ", ".join(_format(v) for v in complete[m][1]) + ("" if grows[m] else " (does not grow)")
+                         for m in MODEL_NAMES)
+    readings = sorted(set.union(*(readings for _, _, readings in complete.values())))
+    verdict = REPRODUCED if all(grows.values()) else f"{NOT_REPRODUCED} for {', '.join(LABELS[m] for m in MODEL_NAMES if not grows[m])}"
+    return Claim(claim, f"MSE_E at m2 = {', '.join(f'{m:g}' for m in complete['mdann'][0])}: {evidence}",
+                 "means over test trajectories; " + ", ".join(readings), verdict)
+
+
+def _best_at_every_mass(results: dict[str, Any]) -> Claim:
+    claim = "Figure 7: MDANN has the lowest energy error at every mass"
+    sweeps = {model: _sweep_values(results, model) for model in MODEL_NAMES}
+    if any(sweep is None for sweep in sweeps.values()):
+        return Claim(claim, "not every method has been evaluated at every mass", "—", NOT_TESTABLE)
+    masses = sweeps["mdann"][0]
+    lost = []
+    for index, mass in enumerate(masses):
+        best = min(MODEL_NAMES, key=lambda m: sweeps[m][1][index] if len(sweeps[m][1]) > index else float("inf"))
+        if best != "mdann":
+            lost.append(f"m2 = {mass:g}: {LABELS[best]} {_format(sweeps[best][1][index])} against MDANN {_format(sweeps['mdann'][1][index])}")
+    readings = sorted(set.union(*(readings for _, _, readings in sweeps.values())))
+    evidence = "MDANN lowest at every mass" if not lost else "; ".join(lost)
+    return Claim(claim, evidence, "means over test trajectories; " + ", ".join(readings), REPRODUCED if not lost else NOT_REPRODUCED)
+
+
+def _baselines_overfit(results: dict[str, Any]) -> Claim:
+    claim = "NODE and MechanicsNN predict worse because they overfit the training data"
+    rows = []
+    verdicts = []
+    for table_name, title in (("table1", "Table 1"), ("table2", "Table 2")):
+        table = results.get(table_name, {})
+        losses = {m: table[m].get("final_loss") for m in MODEL_NAMES if m in table}
+        if len(losses) < len(MODEL_NAMES) or any(value is None for value in losses.values()):
+            continue
+        lagrangian = min(losses["clnn"], losses["mdann"])
+        baseline = min(losses["node"], losses["mechanics-nn"])
+        rows.append(f"{title}: final training loss NODE {_format(losses['node'])}, MechanicsNN {_format(losses['mechanics-nn'])}, "
+                    f"CLNN {_format(losses['clnn'])}, MDANN {_format(losses['mdann'])}")
+        verdicts.append(baseline <= lagrangian)
+    if not rows:
+        return Claim(claim, "no complete table with training losses", "—", NOT_TESTABLE)
+    verdict = REPRODUCED if all(verdicts) else (
+        f"{NOT_REPRODUCED}: the baselines end with higher training losses than CLNN and MDANN (they underfit)")
+    return Claim(claim, "; ".join(rows), "the last logged training loss (seed 0); overfitting needs a training loss at least as low", verdict)
+
+
+def _radial_scaling(results: dict[str, Any]) -> Claim:
+    return Claim(
+        "Radial scaling (scales 1…16) is what lets MDANN learn fast subprocesses",
+        "this reproduction trains no ablation; results/ablation/ holds one seed of a single-scale MDANN, not a paired test",
+        "—", NOT_TESTABLE,
+    )
+
+
+def _mast(results: dict[str, Any]) -> list[Claim]:
+    table = results.get("table3", {})
+    rows = []
+    for key, name, unit in (("speed_error", "top-node speed error", "m/s"), ("constraint_error", "constraint error", "")):
+        claim = f"Table 3: the learned control's {name} at n = 5, 10, 15: " + ", ".join(
+            f"{paper.TABLE_3[n][key]:.1e}" for n in (5, 10, 15)) + (f" {unit}" if unit else "")
+        parts, failed = [], []
+        for n in (5, 10, 15):
+            learned = table.get(str(n), {}).get("learned")
+            deployed = None if learned is None else learned.get("paper_solver")
+            if deployed is None:
+                parts.append(f"n = {n}: not deployed")
+                continue
+            ours = deployed["max_speed_error" if key == "speed_error" else "max_constraint_error"]
+            parts.append(f"n = {n}: {ours:.1e}")
+            if not ours <= paper.TABLE_3[n][key]:
+                failed.append(f"n = {n}")
+        tested = [p for p in parts if "not deployed" not in p]
+        verdict = NOT_TESTABLE if not tested else REPRODUCED if not failed else f"{NOT_REPRODUCED} ({', '.join(failed)})"
+        if tested and len(tested) < 3 and not failed:
+            verdict = f"{REPRODUCED} at {', '.join(p.split(':')[0] for p in tested)}; the rest not deployed"
+        rows.append(Claim(claim, "ours: " + "; ".join(parts), "maximum over the deployment, learned control deployed with the paper's dopri5 "
+                          "(rtol 1e-6, atol 1e-9)", verdict))
+    return rows
+
+
+def evaluate_claims(results: dict[str, Any], experiments: list[str]) -> list[Claim]:
+    """The paper's claims that ``experiments`` speak to, judged on ``results`` (the contents of
+    ``results.json``); a claim whose cells are not all evaluated yet is not testable here."""
+    claims: list[Claim] = []
+    if "table1" in experiments:
+        claims.append(_ranking("table1", "Table 1 (coupled pendulum)", results))
+        claims += _reported_values("table1", "Table 1", results, paper.TABLE_1, {"mdann": " (the paper's text says 2.590e-3)"})
+    if "table2" in experiments:
+        claims.append(_ranking("table2", "Table 2 (double pendulum, m2 = 100)", results))
+        claims += _reported_values("table2", "Table 2", results, paper.TABLE_2)
+    if "stiffness" in experiments:
+        claims += [_energy_grows(results), _best_at_every_mass(results)]
+    if "table1" in experiments or "table2" in experiments:
+        claims.append(_baselines_overfit(results))
+    if "stiffness" in experiments:
+        claims.append(_radial_scaling(results))
+    if "table3" in experiments:
+        claims += _mast(results)
+    return claims
+
+
+def markdown(claims: list[Claim]) -> list[str]:
+    """The claims table of ``report.md``."""
+    lines = ["## The paper's claims, judged", "", "| claim | our evidence | statistic | verdict |", "|---|---|---|---|"]
+    lines += [f"| {c.claim} | {c.evidence} | {c.statistic} | **{c.verdict}** |" for c in claims]
+    return lines + ["", RULES, ""]
+
+
+__all__ = ["NOT_REPRODUCED", "NOT_TESTABLE", "REPRODUCED", "RULES", "Claim", "evaluate_claims", "markdown"]

@@ -1,0 +1,111 @@
+"""The claims table: each rule against results built by hand, where the verdict is known."""
+
+from __future__ import annotations
+
+import copy
+
+from mdann import paper
+from mdann.claims import NOT_REPRODUCED, NOT_TESTABLE, REPRODUCED, evaluate_claims
+
+MODELS = ("node", "mechanics-nn", "clnn", "mdann")
+
+
+def _entry(mse_q: float, mse_e: float, **extra) -> dict:
+    return {"mse_q": {"mean": mse_q, "std": 0.0}, "mse_e": {"mean": mse_e, "std": 0.0}, **extra}
+
+
+def _as_paper(reported: dict) -> dict:
+    """Every method at exactly the paper's means."""
+    return {m: _entry(reported[m]["mse_q"][0], reported[m]["mse_e"][0], final_loss=1e-3 if m in ("node", "mechanics-nn") else 1e-2)
+            for m in MODELS}
+
+
+def _by_claim(claims, start: str):
+    found = [c for c in claims if c.claim.startswith(start)]
+    assert len(found) == 1, start
+    return found[0]
+
+
+def test_the_papers_own_numbers_reproduce_every_table_claim():
+    results = {"table1": _as_paper(paper.TABLE_1), "table2": _as_paper(paper.TABLE_2)}
+    claims = evaluate_claims(results, ["table1", "table2"])
+    assert len(claims) == 2 * (1 + len(MODELS)) + 1
+    assert all(c.verdict == REPRODUCED for c in claims), [c for c in claims if c.verdict != REPRODUCED]
+    assert "2.590e-3" in _by_claim(claims, "Table 1, MDANN").claim  # the paper's text/table mismatch, named
+
+
+def test_a_swapped_ranking_and_a_value_beyond_the_papers_spread_are_not_reproduced():
+    table = _as_paper(paper.TABLE_1)
+    table["clnn"], table["mdann"] = copy.deepcopy(table["mdann"]), copy.deepcopy(table["clnn"])
+    claims = evaluate_claims({"table1": table}, ["table1"])
+    assert _by_claim(claims, "Table 1 (coupled pendulum)").verdict == NOT_REPRODUCED
+    mean, spread = paper.TABLE_1["mdann"]["mse_e"]
+    assert mean + spread < table["mdann"]["mse_e"]["mean"]
+    # CLNN's MSE_q (4.343e-2) lies within MDANN's reported 3.214e-2 ± 1.132e-2; its MSE_E (2.49) does not
+    assert _by_claim(claims, "Table 1, MDANN").verdict == f"{NOT_REPRODUCED} (MSE_E)"
+    assert _by_claim(claims, "Table 1, CLNN").verdict == REPRODUCED  # below the paper's values: beaten counts
+
+
+def test_energy_errors_are_judged_by_the_tight_solver_where_a_cell_has_it():
+    table = _as_paper(paper.TABLE_2)
+    mean, spread = paper.TABLE_2["mdann"]["mse_e"]
+    table["mdann"]["mse_e"]["mean"] = 40.0  # the protocol solver's floor hides the model
+    claims = evaluate_claims({"table2": table}, ["table2"])
+    assert _by_claim(claims, "Table 2, MDANN").verdict == f"{NOT_REPRODUCED} (MSE_E)"
+    table["mdann"]["tight"] = {"mse_e": {"mean": mean + 0.5 * spread, "std": 0.0}}
+    row = _by_claim(evaluate_claims({"table2": table}, ["table2"]), "Table 2, MDANN")
+    assert row.verdict == REPRODUCED and "MSE_E: tight solver" in row.statistic
+
+
+def test_a_ranking_must_hold_for_every_seed():
+    table = _as_paper(paper.TABLE_1)
+    for m in MODELS:
+        q, e = table[m]["mse_q"]["mean"], table[m]["mse_e"]["mean"]
+        table[m].update(seeds=[0, 1], per_seed=[{"mse_q": {"mean": q, "std": 0}, "mse_e": {"mean": e, "std": 0}}] * 2,
+                        mse_q_across_seeds={"mean": q, "std": 0}, mse_e_across_seeds={"mean": e, "std": 0})
+    assert _by_claim(evaluate_claims({"table1": table}, ["table1"]), "Table 1 (coupled").verdict == REPRODUCED
+    clnn_q = table["clnn"]["mse_q"]["mean"]
+    table["mdann"]["per_seed"] = [table["mdann"]["per_seed"][0], {"mse_q": {"mean": 2 * clnn_q, "std": 0}, "mse_e": table["mdann"]["per_seed"][0]["mse_e"]}]
+    row = _by_claim(evaluate_claims({"table1": table}, ["table1"]), "Table 1 (coupled")
+    assert row.verdict == NOT_REPRODUCED and "(2 seeds)" in row.statistic
+
+
+def test_the_stiffness_claims_follow_the_sweep():
+    def sweep(values):  # model -> MSE_E at m2 = 100, 200, 300, 400
+        return {m: {f"{mass:g}": _entry(0.1, value) for mass, value in zip((100, 200, 300, 400), values[m])} for m in MODELS}
+
+    growing = {"node": [4, 5, 6, 7], "mechanics-nn": [3, 4, 5, 6], "clnn": [2, 3, 4, 5], "mdann": [1, 2, 3, 4]}
+    claims = evaluate_claims({"stiffness": sweep(growing)}, ["stiffness"])
+    assert _by_claim(claims, "Figure 7: the energy error grows").verdict == REPRODUCED
+    assert _by_claim(claims, "Figure 7: MDANN has the lowest").verdict == REPRODUCED
+    assert _by_claim(claims, "Radial scaling").verdict == NOT_TESTABLE
+    flat = {**growing, "mechanics-nn": [3, 2, 5, 6], "mdann": [1, 2, 3, 5.5]}
+    claims = evaluate_claims({"stiffness": sweep(flat)}, ["stiffness"])
+    assert _by_claim(claims, "Figure 7: the energy error grows").verdict == f"{NOT_REPRODUCED} for MechanicsNN"
+    row = _by_claim(claims, "Figure 7: MDANN has the lowest")
+    assert row.verdict == NOT_REPRODUCED and "m2 = 400: CLNN" in row.evidence
+    partial = sweep(growing)
+    del partial["node"]
+    assert _by_claim(evaluate_claims({"stiffness": partial}, ["stiffness"]), "Figure 7: the energy").verdict == NOT_TESTABLE
+
+
+def test_overfitting_needs_the_baselines_to_fit_the_training_data_at_least_as_well():
+    table = _as_paper(paper.TABLE_2)
+    assert _by_claim(evaluate_claims({"table2": table}, ["table2"]), "NODE and MechanicsNN").verdict == REPRODUCED
+    table["node"]["final_loss"] = table["mechanics-nn"]["final_loss"] = 1.0
+    row = _by_claim(evaluate_claims({"table2": table}, ["table2"]), "NODE and MechanicsNN")
+    assert row.verdict.startswith(NOT_REPRODUCED) and "underfit" in row.verdict
+
+
+def test_the_mast_claims_judge_each_deployed_learned_control_with_the_papers_solver():
+    deployed = {"paper_solver": {"max_speed_error": 5e-6, "max_constraint_error": 1e-6}}
+    results = {"table3": {"5": {"learned": deployed}, "10": {"exact": {}}, "15": {}}}
+    speed, constraint = (c for c in evaluate_claims(results, ["table3"]) if c.claim.startswith("Table 3"))
+    assert speed.verdict == f"{REPRODUCED} at n = 5; the rest not deployed" and "n = 10: not deployed" in speed.evidence
+    assert constraint.verdict == f"{NOT_REPRODUCED} (n = 5)"  # 1e-6 against the paper's 8.5e-8
+    assert all(c.verdict == NOT_TESTABLE for c in evaluate_claims({"table3": {}}, ["table3"]))
+
+
+def test_only_the_experiments_run_are_judged():
+    claims = evaluate_claims({"table2": _as_paper(paper.TABLE_2)}, ["table2"])
+    assert not [c for c in claims if c.claim.startswith(("Table 1", "Figure 7", "Table 3", "Radial"))]
