@@ -109,3 +109,25 @@ def test_the_mast_claims_judge_each_deployed_learned_control_with_the_papers_sol
 def test_only_the_experiments_run_are_judged():
     claims = evaluate_claims({"table2": _as_paper(paper.TABLE_2)}, ["table2"])
     assert not [c for c in claims if c.claim.startswith(("Table 1", "Figure 7", "Table 3", "Radial"))]
+
+
+def test_an_ingredient_is_judged_by_the_ablations_paired_comparison():
+    def row(first, second, ratio, p, seeds):
+        return {"first": first, "second": second, "metric": "mse_e_tight", "comparison": "", "seeds": list(range(seeds)),
+                "pairs": 100 * seeds, "median_ratio": ratio, "share_lower": 0.6, "p_value": p}
+
+    def results(ratio_100, p_100, ratio_400, p_400, seeds=3):
+        return {"ablation": {"paired": {
+            "double-pendulum-m2=100": [row("mdann", "mdann-single-scale", ratio_100, p_100, seeds)],
+            "double-pendulum-m2=400": [row("mdann", "mdann-single-scale", ratio_400, p_400, seeds)],
+        }}}
+
+    def verdict(r):
+        return _by_claim(evaluate_claims(r, ["ablation"]), "Radial scaling").verdict
+
+    assert verdict(results(0.7, 1e-4, 0.8, 1e-3)) == REPRODUCED
+    assert verdict(results(0.7, 1e-4, 0.95, 0.3)) == f"{NOT_REPRODUCED} at double-pendulum-m2=400"
+    assert verdict(results(1.2, 1e-4, 0.8, 1e-3)) == f"{NOT_REPRODUCED} at double-pendulum-m2=100"  # significant, the wrong way
+    assert verdict(results(0.7, 1e-4, 0.8, 1e-3, seeds=1)) == f"{NOT_TESTABLE} (one seed so far)"
+    assert verdict({}) == NOT_TESTABLE
+    assert _by_claim(evaluate_claims({}, ["ablation"]), "MDANN's modular potential").verdict == NOT_TESTABLE

@@ -10,6 +10,24 @@ from collections.abc import Iterable
 
 SYSTEM_NAMES = ("double-pendulum", "coupled-pendulum", "chain-pendulum")
 MODEL_NAMES = ("node", "mechanics-nn", "clnn", "mdann")
+# The ablation's arms beside the four methods (a reproduction trains each like a method): name ->
+# (model, options). MDANN's potential is {modular, global} x {scales 1…16, one scale}; the global arm's
+# width 90 gives it about MDANN's 86 415 parameters (84 741 on the double pendulum) with half the subnetworks.
+SINGLE_SCALE = "1,1,1,1,1"
+VARIANTS = {
+    "mdann-single-scale": ("mdann", (("scales", SINGLE_SCALE),)),
+    "mdann-global": ("mdann", (("potential", "global"), ("width", "90"))),
+    "mdann-global-single-scale": ("mdann", (("potential", "global"), ("width", "90"), ("scales", SINGLE_SCALE))),
+}
+METHOD_NAMES = MODEL_NAMES + tuple(VARIANTS)  # what a reproduction can train
+
+
+def method_model(method: str) -> tuple[str, dict[str, str]]:
+    """The model and options of a reproduction's method: one of the four with no options, or an ablation arm."""
+    if method in VARIANTS:
+        model, options = VARIANTS[method]
+        return model, dict(options)
+    return method, {}
 SOLVER_NAMES = ("dopri8", "dopri5", "tsit5", "bosh3", "kvaerno5")
 # How a trained model can be scored (mdann.metrics.EVALUATIONS gives each its solver and files):
 # first the protocol's solver, whose results are the tables' own; every other one is reported beside it
@@ -19,6 +37,8 @@ PRIMARY_EVALUATION = EVALUATION_NAMES[0]
 EXTRA_EVALUATIONS = EVALUATION_NAMES[1:]
 LABELS = {  # how tables and figures name the methods, the ground truth and the exact dynamics' row
     "node": "NODE", "mechanics-nn": "MechanicsNN", "clnn": "CLNN", "mdann": "MDANN", "truth": "ground truth",
+    "mdann-single-scale": "modular, one scale", "mdann-global": "global, scales 1…16",
+    "mdann-global-single-scale": "global, one scale",
     "exact": "exact dynamics, same solver",
 }
 

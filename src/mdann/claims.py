@@ -8,7 +8,9 @@ The rules (also printed under the table, :data:`RULES`):
   test trajectories), so matching and beating the paper both count;
 - a ranking or a trend is reproduced when it holds for the mean of every seed evaluated;
 - energy errors are read from the tight evaluation where a cell has one (the protocol's solver leaves
-  an error of its own, the exact dynamics' floor, that hides the better models' errors).
+  an error of its own, the exact dynamics' floor, that hides the better models' errors);
+- an ingredient of MDANN (radial scaling, the modular potential) is judged by the ablation's paired
+  per-trajectory comparison with and without it: median ratio below 1 at p < 0.05, two or more seeds.
 
 Importable without JAX; reads only the ``results.json`` contents that :mod:`mdann.report` assembles.
 """
@@ -28,7 +30,9 @@ RULES = (
     "Verdicts follow fixed rules: a reported value is reproduced when ours is at most the paper's mean plus its ± "
     "(matching or beating it); a ranking or trend when it holds for every evaluated seed's mean; energy errors come "
     "from the tight solver where a cell has it, since the protocol's solver alone leaves the exact dynamics' floor in "
-    "every entry. Means are over test trajectories; with several seeds, the mean across seeds of each seed's mean."
+    "every entry; an ingredient of MDANN when the ablation's paired per-trajectory comparison with and without it favours it at "
+    "p < 0.05 (Wilcoxon signed-rank, two or more seeds). Means are over test trajectories; with several seeds, the mean across "
+    "seeds of each seed's mean."
 )
 
 
@@ -197,12 +201,49 @@ def _baselines_overfit(results: dict[str, Any]) -> Claim:
     return Claim(claim, "; ".join(rows), "the last logged training loss (seed 0); overfitting needs a training loss at least as low", verdict)
 
 
+SIGNIFICANCE = 0.05  # a paired comparison favours an ingredient when its median ratio is below 1 at p below this
+
+
+def _ingredient(results: dict[str, Any], claim: str, first: str, second: str, systems: tuple[str, ...]) -> Claim:
+    """An ingredient of MDANN judged by the ablation's paired comparison of arms ``first`` (with it)
+    and ``second`` (without) on every setting of ``systems``: reproduced when it lowers the energy error
+    there (median ratio below 1, Wilcoxon p < 0.05, two or more seeds), not reproduced when a setting
+    with two or more seeds shows no such effect."""
+    paired = results.get("ablation", {}).get("paired", {})
+    rows = []
+    for key, comparisons in paired.items():
+        if not key.startswith(systems):
+            continue
+        found = [c for c in comparisons if c["first"] == first and c["second"] == second and c["metric"] in ("mse_e_tight", "mse_e")]
+        if found:
+            rows.append((key, sorted(found, key=lambda c: c["metric"] != "mse_e_tight")[0]))  # the tight solver's where there is one
+    if not rows:
+        return Claim(claim, "the ablation (`mdann reproduce ablation`) has not evaluated both arms yet; results/ablation/ holds one seed "
+                     "of a single-scale MDANN, not a paired test", "—", NOT_TESTABLE)
+    evidence = "; ".join(f"{key}: median ratio {c['median_ratio']:.3g}, lower in {100 * c['share_lower']:.0f} % of {c['pairs']} pairs, "
+                         f"p = {c['p_value']:.2g} ({len(c['seeds'])} seed(s))" for key, c in rows)
+    enough = [(key, c) for key, c in rows if len(c["seeds"]) >= 2]
+    helped = [c["median_ratio"] < 1 and c["p_value"] < SIGNIFICANCE for _, c in enough]
+    if not enough:
+        verdict = f"{NOT_TESTABLE} (one seed so far)"
+    elif all(helped) and len(enough) == len(rows):
+        verdict = REPRODUCED
+    elif not all(helped):
+        verdict = f"{NOT_REPRODUCED} at " + ", ".join(key for (key, _), ok in zip(enough, helped) if not ok)
+    else:
+        verdict = f"{REPRODUCED} where two or more seeds are in; the rest one seed"
+    metric = "tight solver" if all(c["metric"] == "mse_e_tight" for _, c in rows) else "MSE_E"
+    return Claim(claim, evidence, f"paired per-trajectory MSE_E ({metric}) ratio with/without, Wilcoxon signed-rank, p < {SIGNIFICANCE}", verdict)
+
+
 def _radial_scaling(results: dict[str, Any]) -> Claim:
-    return Claim(
-        "Radial scaling (scales 1…16) is what lets MDANN learn fast subprocesses",
-        "this reproduction trains no ablation; results/ablation/ holds one seed of a single-scale MDANN, not a paired test",
-        "—", NOT_TESTABLE,
-    )
+    return _ingredient(results, "Radial scaling (scales 1…16) is what lets MDANN learn fast subprocesses (the stiff double pendulum)",
+                       "mdann", "mdann-single-scale", ("double-pendulum",))
+
+
+def _modularity(results: dict[str, Any]) -> Claim:
+    return _ingredient(results, "MDANN's modular potential (per-body and pairwise terms) beats one global potential",
+                       "mdann", "mdann-global", ("coupled-pendulum", "double-pendulum"))
 
 
 def _mast(results: dict[str, Any]) -> list[Claim]:
@@ -245,8 +286,10 @@ def evaluate_claims(results: dict[str, Any], experiments: list[str]) -> list[Cla
         claims += [_energy_grows(results), _best_at_every_mass(results)]
     if "table1" in experiments or "table2" in experiments:
         claims.append(_baselines_overfit(results))
-    if "stiffness" in experiments:
+    if "stiffness" in experiments or "ablation" in experiments:
         claims.append(_radial_scaling(results))
+    if "ablation" in experiments:
+        claims.append(_modularity(results))
     if "table3" in experiments:
         claims += _mast(results)
     return claims

@@ -253,7 +253,8 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--seeds", type=_positive_int, default=1, help="model seeds per method: seeds 0..K-1, each trained as a run of its own (default 1); "
                            "more seeds than OUT holds adds the missing ones")
     reproduce.add_argument(
-        "--models", default=None, metavar="M1,M2", help="comma-separated subset of the methods (default: all four)"
+        "--models", default=None, metavar="M1,M2", help="comma-separated subset of the methods (default: all that the experiments report: the four, and for "
+             "`ablation` its arms mdann-single-scale, mdann-global, mdann-global-single-scale)"
     )
     reproduce.add_argument(
         "--workers", type=_positive_int, default=None, metavar="N",

@@ -602,6 +602,127 @@ class MastDeployment(AbstractExperiment):
         return lines
 
 
+ABLATION_ARMS = ("mdann", "mdann-single-scale", "mdann-global", "mdann-global-single-scale")  # {modular, global} × {1…16, one scale}
+ABLATION_COMPARISONS = (  # (better-by-hypothesis arm, the other, what differs)
+    ("mdann", "mdann-single-scale", "scales 1…16 against one scale, modular potential"),
+    ("mdann-global", "mdann-global-single-scale", "scales 1…16 against one scale, global potential"),
+    ("mdann", "mdann-global", "modular against global potential, scales 1…16"),
+    ("mdann-single-scale", "mdann-global-single-scale", "modular against global potential, one scale"),
+)
+
+
+def paired_comparison(first: list[list[float]], second: list[list[float]]) -> dict[str, Any] | None:
+    """Paired per-trajectory errors of two arms, one list per seed evaluated for both (trajectory i of
+    seed s against trajectory i of seed s): the pair count, the median of their ratio first/second, the
+    share of pairs where the first is lower, and the two-sided Wilcoxon signed-rank p-value of the log
+    ratios (an infinite error, a diverged rollout, ranks as worse than any finite one). None without pairs."""
+    import numpy as np
+    from scipy.stats import wilcoxon
+
+    a = np.concatenate([np.asarray(x, dtype=float) for x in first]) if first else np.zeros(0)
+    b = np.concatenate([np.asarray(x, dtype=float) for x in second]) if second else np.zeros(0)
+    if a.size == 0 or a.size != b.size:
+        return None
+    with np.errstate(divide="ignore", invalid="ignore"):
+        log_ratio = np.log10(np.maximum(a, 1e-300)) - np.log10(np.maximum(b, 1e-300))
+    log_ratio = np.where(np.isnan(log_ratio), 0.0, np.clip(log_ratio, -1e6, 1e6))  # inf against inf is a tie
+    nonzero = log_ratio[log_ratio != 0]
+    p_value = float(wilcoxon(nonzero).pvalue) if nonzero.size >= 2 else 1.0
+    return {"pairs": int(a.size), "median_ratio": float(10 ** np.median(log_ratio)), "share_lower": float(np.mean(log_ratio < 0)),
+            "p_value": p_value}
+
+
+@dataclasses.dataclass(frozen=True)
+class AblationGrid(AbstractExperiment):
+    """MDANN's two ingredients taken apart: its potential {modular (per-body + pairwise), global} ×
+    {radially scaled inputs 1…16, one scale}, each arm trained like a method (:data:`mdann.catalog.VARIANTS`;
+    the modular, multiscale arm is MDANN itself, shared with the tables) on each of ``settings_`` with
+    every seed, and compared by paired per-trajectory differences on the same test trajectories and
+    seeds (:func:`paired_comparison`), not by overlapping spreads."""
+
+    settings_: tuple[Setting, ...] = ()
+
+    def reported_methods(self) -> tuple[str, ...]:
+        return ABLATION_ARMS
+
+    @property
+    def settings(self) -> tuple[Setting, ...]:
+        return self.settings_
+
+    def _per_seed(self, layout: Layout, setting: Setting, method: str, key: str) -> dict[int, list[float]]:
+        return {seed: values[key] for seed, run in layout.seed_runs(setting, method) if key in (values := box_values(run))}
+
+    def collect(self, layout, carried):
+        cells: dict[str, Any] = {}
+        paired: dict[str, Any] = {}
+        for setting in self.settings:
+            for method in ABLATION_ARMS:
+                entry = run_entry(layout, setting, method)
+                if entry is not None:
+                    cells.setdefault(method, {})[setting.key] = entry
+            rows = []
+            for first, second, what in ABLATION_COMPARISONS:
+                for key in ("mse_e_tight", "mse_e", "mse_q"):
+                    a, b = self._per_seed(layout, setting, first, key), self._per_seed(layout, setting, second, key)
+                    common = sorted(set(a) & set(b))
+                    result = paired_comparison([a[s] for s in common], [b[s] for s in common])
+                    if result is not None:
+                        rows.append({"first": first, "second": second, "comparison": what, "metric": key, "seeds": common, **result})
+            if rows:
+                paired[setting.key] = rows
+        return {"cells": cells, "paired": paired}, None
+
+    def floor(self, layout):
+        entries = {setting.key: entry for setting in self.settings if (entry := floor_entry(layout, setting)) is not None}
+        return entries or None
+
+    def pending(self, layout, preset, failures, carried):
+        cells: dict[str, Any] = {}
+        for setting in self.settings:
+            for method, status in self._method_statuses(layout, setting, preset, failures, None).items():
+                cells.setdefault(method, {})[setting.key] = status
+        return cells
+
+    def draw_figures(self, layout, table, per_trajectory):
+        return []
+
+    def markdown(self, table, files, seeds, waiting, floor, carried_source):
+        lines = [f"## {self.title}", "",
+                 "Each arm trained like a method, with every seed; the modular, multiscale arm is MDANN itself. Means over test "
+                 "trajectories of the lowest seed (MSE_E by the tight solver where the runs have it):", "",
+                 "| setting | " + " | ".join(LABELS[m] for m in ABLATION_ARMS) + " |", "|---" * (1 + len(ABLATION_ARMS)) + "|"]
+        cells = table.get("cells", {})
+        for setting in self.settings:
+            values = []
+            for method in ABLATION_ARMS:
+                entry = cells.get(method, {}).get(setting.key)
+                if entry is None:
+                    values.append(waiting.get(method, {}).get(setting.key, "not run"))
+                    continue
+                energy = entry.get("tight", {}).get("mse_e") or entry.get("mse_e")
+                values.append(f"MSE_E {_value(energy)}; MSE_q {_value(entry.get('mse_q'))}")
+            lines.append(f"| {setting.key} | " + " | ".join(values) + " |")
+        lines += ["", "Paired comparisons (trajectory i of seed s in one arm against the same in the other; ratio = first / "
+                  "second, so below 1 favours the first; p: two-sided Wilcoxon signed-rank test of the log ratios):", "",
+                  "| setting | comparison | error | seeds | pairs | median ratio | first lower in | p |", "|---|---|---|---|---|---|---|---|"]
+        names = {"mse_e_tight": "MSE_E (tight solver)", "mse_e": "MSE_E", "mse_q": "MSE_q"}
+        for key, rows in table.get("paired", {}).items():
+            for row in rows:
+                lines.append(f"| {key} | {row['comparison']} | {names[row['metric']]} | {len(row['seeds'])} | {row['pairs']} | "
+                             f"{row['median_ratio']:.3g} | {100 * row['share_lower']:.0f} % | {row['p_value']:.2g} |")
+        if not table.get("paired"):
+            lines.append("| — | no pair of arms evaluated yet | | | | | | |")
+        return lines + [""]
+
+    def console(self, results):
+        lines = [self.title, f"{'setting':<24}{'comparison':<52}{'error':<22}{'ratio':>8}{'p':>10}"]
+        names = {"mse_e_tight": "MSE_E (tight)", "mse_e": "MSE_E", "mse_q": "MSE_q"}
+        for key, rows in results.get(self.name, {}).get("paired", {}).items():
+            for row in rows:
+                lines.append(f"{key:<24}{row['comparison']:<52}{names[row['metric']]:<22}{row['median_ratio']:>8.3g}{row['p_value']:>10.2g}")
+        return lines
+
+
 EXPERIMENTS: dict[str, AbstractExperiment] = {
     experiment.name: experiment
     for experiment in (
@@ -617,6 +738,9 @@ EXPERIMENTS: dict[str, AbstractExperiment] = {
         ParameterSweep(NOISE, "Noise study (not in the paper): double pendulum m2 = 100, Gaussian noise of σ on the training "
                        "positions (m) and velocities (m/s), scored on exact test trajectories", system="double-pendulum",
                        parameter=NOISE, values=NOISE_LEVELS, unit="m, m/s", fixed=(("m2", 100.0),), methods=("clnn", "mdann")),
+        AblationGrid("ablation", "Ablation (not in the paper): MDANN's potential, modular or global, with or without radial scaling",
+                     settings_=(Setting("coupled-pendulum"), Setting("double-pendulum", (("m2", 100.0),)),
+                                Setting("double-pendulum", (("m2", 400.0),)))),
     )
 }
 ALL = ("table1", "table2", "stiffness", "table3")  # the paper's experiments: what `all` runs

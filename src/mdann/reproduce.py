@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from mdann import _io
+from mdann.catalog import METHOD_NAMES, method_model
 from mdann.errors import ConfigurationError, MdannError
 from mdann.experiments import (  # noqa: F401  (re-exported: the runner's public names)
     EXPERIMENTS,
@@ -71,7 +72,7 @@ _DATASET_SECONDS = 1e9  # a dataset's estimate: it goes before every training, w
 @dataclasses.dataclass(frozen=True)
 class TrainingTask:
     setting: Setting
-    model: str
+    model: str  # a method: one of the four models or an ablation arm (mdann.catalog.VARIANTS), which names its run directory
     data: str
     run: str
     steps: int
@@ -88,7 +89,7 @@ class TrainingTask:
 
     @property
     def estimated_seconds(self) -> float:
-        return self.steps * self.batch / 200 * _STEP_SECONDS.get((self.setting.system, self.model), 0.5)
+        return self.steps * self.batch / 200 * _STEP_SECONDS.get((self.setting.system, method_model(self.model)[0]), 0.5)
 
     @property
     def program_kind(self) -> tuple[str, str, Integrator]:
@@ -210,8 +211,10 @@ def training_config(task: TrainingTask):
     """The :class:`~mdann.train.TrainConfig` of a task: the protocol's defaults with the preset's budget."""
     from mdann.train import TrainConfig
 
+    model, options = method_model(task.model)
     return TrainConfig(
-        model=task.model,
+        model=model,
+        options=options,
         steps=task.steps,
         batch=task.batch,
         seed=task.seed,
@@ -510,7 +513,7 @@ def _methods_of(setting: Setting, names: list[str], models: Sequence[str]) -> li
     """The methods ``setting`` trains: those that the experiments ``names`` that hold it report, of
     ``models`` (what ``--models`` asked for)."""
     reported = {m for name in names if setting in EXPERIMENTS[name].settings for m in EXPERIMENTS[name].reported_methods()}
-    return [model for model in MODEL_ORDER if model in models and model in reported]
+    return [method for method in METHOD_NAMES if method in models and method in reported]
 
 
 def _run_sitting(
@@ -638,10 +641,10 @@ def reproduce(
 
     names = resolve_experiments(experiments)
     chosen = preset(preset_name)
-    models = tuple(models or MODEL_ORDER)
-    unknown = [m for m in models if m not in MODEL_ORDER]
+    models = tuple(models or METHOD_NAMES)
+    unknown = [m for m in models if m not in METHOD_NAMES]
     if unknown:
-        raise ConfigurationError(f"unknown model(s) {', '.join(unknown)}; choose from {', '.join(MODEL_ORDER)}")
+        raise ConfigurationError(f"unknown model(s) {', '.join(unknown)}; choose from {', '.join(METHOD_NAMES)}")
     if not isinstance(seeds, int) or seeds < 1:
         raise ConfigurationError(f"seeds must be a positive integer, got {seeds!r}")
     if workers is not None and workers < 1:

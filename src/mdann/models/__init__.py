@@ -30,6 +30,7 @@ from mdann.models.lagrangian import (
     FullMass,
     KnownRatioMass,
     MLPPotential,
+    MultiscaleGlobalPotential,
     MultiscaleModularPotential,
     PerBodyMass,
     body_masses,
@@ -101,21 +102,32 @@ def build_mdann(
     full_mass: bool = False,
     input_norm: bool = True,
     activation: str = "tanh",
+    potential: str = "modular",
 ):
     bodies, dim = _system_shape(system, dim)
     if activation not in ("tanh", "srelu", "s2relu"):
         raise ConfigurationError(f"unknown activation {activation!r}; choose tanh, srelu or s2relu")
     if not scales or any(a <= 0 for a in scales):
         raise ConfigurationError(f"scales must be positive numbers, got {scales!r}")
+    if potential not in POTENTIAL_KINDS:
+        raise ConfigurationError(f"unknown potential {potential!r}; choose from {', '.join(POTENTIAL_KINDS)}")
     center, spread = (np.zeros(dim), 1.0) if (normalization is None or not input_norm) else normalization
     mass_key, potential_key = jax.random.split(key)
-    potential = MultiscaleModularPotential(
-        bodies, dim, width=width, depth=depth, scales=tuple(scales), per_body_nets=per_body_nets,
-        inverse_scale_output=inverse_scale_output, activation=activation, center=center, spread=spread,
-        key=potential_key, dtype=dtype,
-    )
-    return ConstrainedLagrangian(_mass(system, bodies, dim, mass, full_mass, mass_key, dtype), potential, cast_floating(system, dtype))
+    common = dict(width=width, depth=depth, scales=tuple(scales), inverse_scale_output=inverse_scale_output, activation=activation,
+                  center=center, spread=spread, key=potential_key, dtype=dtype)
+    if potential == "global":
+        if per_body_nets:
+            raise ConfigurationError("per_body_nets=true needs the modular potential; potential=global has one term")
+        network = MultiscaleGlobalPotential(bodies, dim, **common)
+    else:
+        network = MultiscaleModularPotential(bodies, dim, per_body_nets=per_body_nets, **common)
+    return ConstrainedLagrangian(_mass(system, bodies, dim, mass, full_mass, mass_key, dtype), network, cast_floating(system, dtype))
 
+
+POTENTIAL_KINDS = {
+    "modular": "per-body and pairwise terms (paper Eq. 10)",
+    "global": "one term of all the bodies' positions, the same multiscale subnetworks (the ablation's non-modular arm)",
+}
 
 SIZE_OPTIONS = {"width": (1, 16_384), "depth": (1, 64)}
 """The allowed range of each network-size option (hidden units per layer, hidden layers)."""
@@ -175,8 +187,10 @@ __all__ = [
     "MASS_KINDS",
     "MLPPotential",
     "MechanicsNN",
+    "MultiscaleGlobalPotential",
     "MultiscaleModularPotential",
     "NeuralODE",
+    "POTENTIAL_KINDS",
     "PerBodyMass",
     "body_masses",
     "cast_floating",

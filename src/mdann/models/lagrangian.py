@@ -196,6 +196,37 @@ class MultiscaleModularPotential(eqx.Module):
         return energy + jnp.sum(self.pair_weights * pair_terms)
 
 
+class MultiscaleGlobalPotential(eqx.Module):
+    """The ablation's non-modular potential: ``V(x) = Σ_k U_k(α_k x̃)``, the same K parallel residual
+    subnetworks on radially scaled inputs as :class:`MultiscaleModularPotential`, but each on all the
+    bodies' normalized positions at once (one global term) instead of per-body and pairwise terms."""
+
+    nets: ResidualSubnet
+    center: Frozen
+    spread: Frozen
+    scales: tuple[float, ...] = eqx.field(static=True)
+    inverse_scale_output: bool = eqx.field(static=True)
+
+    def __init__(self, bodies: int, dim: int, *, width: int, depth: int, scales: tuple[float, ...], inverse_scale_output: bool,
+                 activation: str, center: Any, spread: Any, key: PRNGKeyArray, dtype=jnp.float32):
+        self.scales = tuple(float(a) for a in scales)
+        self.inverse_scale_output = inverse_scale_output
+        make = lambda one: ResidualSubnet(bodies * dim, width, depth, activation=activation, key=one, dtype=dtype)  # noqa: E731
+        self.nets = eqx.filter_vmap(make)(jax.random.split(key, len(self.scales)))
+        self.center = Frozen(jnp.asarray(center, dtype))
+        self.spread = Frozen(jnp.asarray(spread, dtype))
+
+    def __call__(self, q: Float[Array, "bodies dim"]) -> Float[Array, ""]:
+        x = ((q - self.center.value) / self.spread.value).reshape(-1)
+        alphas = jnp.asarray(self.scales, x.dtype)
+        scaled = alphas[:, None, None] * x[None, None, :]  # (K, 1, bodies·dim)
+        outputs = stacked_subnet_outputs([layer.weight for layer in self.nets.layers], [layer.bias for layer in self.nets.layers],
+                                         scaled, self.nets.activation)[:, 0]
+        if self.inverse_scale_output:
+            outputs = outputs / alphas
+        return jnp.sum(outputs)
+
+
 def stacked_subnet_outputs(weights: list[Array], biases: list[Array], inputs: Array, activation: str) -> Array:
     """Evaluate S residual subnetworks at once as batched matrix products.
 

@@ -1,0 +1,114 @@
+"""The ablation grid: the global multiscale potential, the arms as methods, and the paired comparison."""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.stats import wilcoxon
+
+from mdann.catalog import VARIANTS, method_model
+from mdann.errors import ConfigurationError
+from mdann.experiments import ABLATION_ARMS, EXPERIMENTS, paired_comparison
+from mdann.models import MultiscaleGlobalPotential, make_model, parameter_count
+from mdann.reproduce import TrainingTask, training_config
+from mdann.rollout import RK4
+from mdann.runs import Layout
+from mdann.systems import make_system
+
+
+def test_the_global_potential_is_the_sum_of_its_subnetworks_at_the_scaled_positions():
+    system = make_system("double-pendulum", {})
+    center, spread = np.array([0.1, -0.5]), 0.7
+    model = make_model("mdann", system, 2, key=jax.random.PRNGKey(3), dtype=jnp.float64, normalization=(center, spread),
+                       options={"potential": "global", "width": "16"})
+    potential = model.potential
+    assert isinstance(potential, MultiscaleGlobalPotential)
+    q = jnp.array([[0.3, -0.9], [1.1, -1.4]])
+    x = ((q - center) / spread).reshape(-1)
+    expected = 0.0
+    for k, alpha in enumerate(potential.scales):  # each subnetwork called on its own
+        net = jax.tree_util.tree_map(lambda leaf: leaf[k] if eqx_array(leaf) else leaf, potential.nets)
+        expected += net(alpha * x)
+    np.testing.assert_allclose(potential(q), expected, rtol=1e-12)
+    force = jax.grad(potential)(q)  # the force the KKT core uses, against central differences
+    step = 1e-6
+    for index in np.ndindex(q.shape):
+        bump = jnp.zeros_like(q).at[index].set(step)
+        np.testing.assert_allclose(force[index], (potential(q + bump) - potential(q - bump)) / (2 * step), rtol=1e-6, atol=1e-9)
+
+
+def eqx_array(leaf) -> bool:
+    return isinstance(leaf, jax.Array)
+
+
+def test_the_global_arm_has_about_mdanns_parameters_and_bad_options_are_refused():
+    system = make_system("double-pendulum", {})
+    build = lambda **options: make_model("mdann", system, 2, key=jax.random.PRNGKey(0), options=options)  # noqa: E731
+    modular = parameter_count(build())
+    model, options = method_model("mdann-global")
+    assert model == "mdann"
+    assert abs(parameter_count(build(**options)) - modular) / modular < 0.03
+    with pytest.raises(ConfigurationError, match="unknown potential"):
+        build(potential="pairwise")
+    with pytest.raises(ConfigurationError, match="per_body_nets"):
+        build(potential="global", per_body_nets="true")
+
+
+def test_an_ablation_arm_trains_as_mdann_with_its_options():
+    setting = EXPERIMENTS["ablation"].settings[1]
+    config = training_config(TrainingTask(setting, "mdann-global-single-scale", "", "", 10, 8, 0, RK4(1)))
+    assert config.model == "mdann" and config.options == dict(VARIANTS["mdann-global-single-scale"][1])
+    assert training_config(TrainingTask(setting, "clnn", "", "", 10, 8, 0, RK4(1))).options == {}
+
+
+def test_a_paired_comparison_matches_its_definition():
+    rng = np.random.default_rng(0)
+    base = 10 ** rng.normal(size=(2, 30))
+    better = base * 10 ** rng.normal(-0.3, 0.2, size=base.shape)  # the first arm about 2x lower
+    result = paired_comparison(list(better), list(base))
+    log_ratio = np.log10(better / base).ravel()
+    assert result["pairs"] == 60
+    assert result["median_ratio"] == pytest.approx(10 ** np.median(log_ratio))
+    assert result["share_lower"] == pytest.approx(np.mean(log_ratio < 0))
+    assert result["p_value"] == pytest.approx(wilcoxon(log_ratio).pvalue) and result["p_value"] < 1e-6
+    same = paired_comparison(list(base), list(base))
+    assert same["median_ratio"] == 1.0 and same["p_value"] == 1.0
+    diverged = paired_comparison([[np.inf, 1.0, 2.0]], [[1.0, 2.0, 4.0]])  # a diverged rollout ranks as worst
+    assert diverged["share_lower"] == pytest.approx(2 / 3)
+    assert paired_comparison([], []) is None
+
+
+def test_the_ablation_collects_paired_differences_over_the_seeds_both_arms_have(tmp_path):
+    layout = Layout(tmp_path)
+    experiment = EXPERIMENTS["ablation"]
+    setting = experiment.settings[1]
+    rng = np.random.default_rng(1)
+    values = {}
+    for method, seeds in (("mdann", (0, 1)), ("mdann-single-scale", (0, 1, 2)), ("mdann-global", (0,))):
+        for seed in seeds:
+            run = layout.run(setting, method, seed)
+            run.mkdir(parents=True)
+            errors = list(10 ** rng.normal(size=5))
+            values[method, seed] = errors
+            stat = {"mean": float(np.mean(errors)), "std": float(np.std(errors))}
+            metrics = {"model": "mdann", "system": "double-pendulum", "integrator": "dopri5", "n_trajectories": 5, "mse_q": stat,
+                       "mse_e": stat, "mse_q_5s": stat, "mse_e_5s": stat, "max_constraint_violation": 0.0, "fallback_rollouts": 0,
+                       "failed_rollouts": 0, "per_trajectory": {"mse_q": errors, "mse_e": errors}}
+            run.joinpath("metrics.json").write_text(json.dumps(metrics))
+    table, _ = experiment.collect(layout, None)
+    rows = {(r["first"], r["second"], r["metric"]): r for r in table["paired"][setting.key]}
+    scale = rows["mdann", "mdann-single-scale", "mse_e"]
+    assert scale["seeds"] == [0, 1] and scale["pairs"] == 10  # seed 2 has no partner
+    expected = np.log10(np.concatenate([values["mdann", s] for s in (0, 1)]) / np.concatenate([values["mdann-single-scale", s] for s in (0, 1)]))
+    assert scale["median_ratio"] == pytest.approx(10 ** np.median(expected))
+    assert rows["mdann", "mdann-global", "mse_q"]["pairs"] == 5
+    assert ("mdann-global", "mdann-global-single-scale", "mse_e") not in rows  # an arm not evaluated
+    assert set(table["cells"]) == {"mdann", "mdann-single-scale", "mdann-global"}
+    text = "\n".join(experiment.markdown(table, [], 3, {"mdann-global-single-scale": {setting.key: "not started"}}, {}, None))
+    assert "| double-pendulum-m2=100 | scales 1…16 against one scale, modular potential | MSE_E | 2 | 10 |" in text
+    assert "not started" in text
+    assert experiment.reported_methods() == ABLATION_ARMS
