@@ -10,8 +10,8 @@ from collections.abc import Iterable
 
 SYSTEM_NAMES = ("double-pendulum", "coupled-pendulum", "chain-pendulum")
 MODEL_NAMES = ("node", "mechanics-nn", "clnn", "mdann")
-# The ablation's arms beside the four methods (a reproduction trains each like a method): name ->
-# (model, options). MDANN's potential is {modular, global} x {scales 1…16, one scale}; the global arm's
+# Methods beside the four that a reproduction trains like them, each in a run directory of its own: name ->
+# (model, options). The ablation's arms: MDANN's potential is {modular, global} x {scales 1…16, one scale}; the global arm's
 # width 90 gives it about MDANN's 86 415 parameters (84 741 on the double pendulum) with half the subnetworks.
 SINGLE_SCALE = "1,1,1,1,1"
 VARIANTS = {
@@ -19,6 +19,11 @@ VARIANTS = {
     "mdann-global": ("mdann", (("potential", "global"), ("width", "90"))),
     "mdann-global-single-scale": ("mdann", (("potential", "global"), ("width", "90"), ("scales", SINGLE_SCALE))),
 }
+# The unconstrained baselines on the systems' angular coordinates, as the anchors trained them.
+VARIANTS.update({
+    "node-angular": ("node", (("coords", "angular"),)),
+    "mechanics-nn-angular": ("mechanics-nn", (("coords", "angular"),)),
+})
 METHOD_NAMES = MODEL_NAMES + tuple(VARIANTS)  # what a reproduction can train
 
 
@@ -39,6 +44,7 @@ LABELS = {  # how tables and figures name the methods, the ground truth and the 
     "node": "NODE", "mechanics-nn": "MechanicsNN", "clnn": "CLNN", "mdann": "MDANN", "truth": "ground truth",
     "mdann-single-scale": "modular, one scale", "mdann-global": "global, scales 1…16",
     "mdann-global-single-scale": "global, one scale",
+    "node-angular": "NODE, angular", "mechanics-nn-angular": "MechanicsNN, angular",
     "exact": "exact dynamics, same solver",
 }
 

@@ -723,6 +723,73 @@ class AblationGrid(AbstractExperiment):
         return lines
 
 
+@dataclasses.dataclass(frozen=True)
+class CoordinateComparison(AbstractExperiment):
+    """The unconstrained baselines on the Cartesian state (the paper's setting) beside the same
+    networks on the systems' angular coordinates (the anchors' setting), each scored on Cartesian
+    states like every method, on each of ``settings_``."""
+
+    settings_: tuple[Setting, ...] = ()
+    methods: tuple[str, ...] = ("node", "node-angular", "mechanics-nn", "mechanics-nn-angular")
+
+    def reported_methods(self) -> tuple[str, ...]:
+        return self.methods
+
+    @property
+    def settings(self) -> tuple[Setting, ...]:
+        return self.settings_
+
+    def collect(self, layout, carried):
+        table: dict[str, Any] = {}
+        for setting in self.settings:
+            for method in self.methods:
+                entry = run_entry(layout, setting, method, carried)
+                if entry is not None:
+                    table.setdefault(setting.key, {})[method] = entry
+        return table, None
+
+    def floor(self, layout):
+        entries = {setting.key: entry for setting in self.settings if (entry := floor_entry(layout, setting)) is not None}
+        return entries or None
+
+    def pending(self, layout, preset, failures, carried):
+        cells: dict[str, Any] = {}
+        for setting in self.settings:
+            for method, status in self._method_statuses(layout, setting, preset, failures, carried).items():
+                cells.setdefault(method, {})[setting.key] = status
+        return cells
+
+    def draw_figures(self, layout, table, per_trajectory):
+        return []
+
+    def markdown(self, table, files, seeds, waiting, floor, carried_source):
+        lines = [f"## {self.title}", "",
+                 "Mean ± std over test trajectories (the lowest seed's), every prediction scored on Cartesian states; MSE_E "
+                 "also by the tight solver where the runs have it:", "",
+                 "| setting | method | MSE_q (m²) | MSE_E (J²) | MSE_E, tight solver | max abs Φ | RK4 fallbacks / failed |",
+                 "|---|---|---|---|---|---|---|"]
+        for setting in self.settings:
+            for method in self.methods:
+                entry = table.get(setting.key, {}).get(method)
+                if entry is None:
+                    lines.append(f"| {setting.key} | {LABELS[method]} | {waiting.get(method, {}).get(setting.key, 'not run')} | | | | |")
+                    continue
+                violation = entry.get("max_constraint_violation")
+                lines.append(
+                    f"| {setting.key} | {LABELS[method]} | {_value(entry.get('mse_q'))} | {_value(entry.get('mse_e'))} "
+                    f"| {_value(entry.get('tight', {}).get('mse_e'))} | {'—' if violation is None else f'{violation:.1e}'} "
+                    f"| {entry.get('fallback_rollouts', 0)} / {entry.get('failed_rollouts', 0)} |"
+                )
+        return lines + [""]
+
+    def console(self, results):
+        lines = [self.title, f"{'setting':<26}{'method':<24}{'MSE_q':>22}{'MSE_E':>22}"]
+        for key, by_method in results.get(self.name, {}).items():
+            for method, entry in by_method.items():
+                lines.append(f"{key:<26}{LABELS[method]:<24}{_cell(entry.get('mse_q')):>22}{_cell(entry.get('mse_e')):>22}")
+        return lines
+
+
 EXPERIMENTS: dict[str, AbstractExperiment] = {
     experiment.name: experiment
     for experiment in (
@@ -738,6 +805,8 @@ EXPERIMENTS: dict[str, AbstractExperiment] = {
         ParameterSweep(NOISE, "Noise study (not in the paper): double pendulum m2 = 100, Gaussian noise of σ on the training "
                        "positions (m) and velocities (m/s), scored on exact test trajectories", system="double-pendulum",
                        parameter=NOISE, values=NOISE_LEVELS, unit="m, m/s", fixed=(("m2", 100.0),), methods=("clnn", "mdann")),
+        CoordinateComparison("angular", "Angular baselines (not in the paper): NODE and MechanicsNN on the Cartesian state "
+                             "and on the systems' angles", settings_=(Setting("coupled-pendulum"), Setting("double-pendulum", (("m2", 100.0),)))),
         AblationGrid("ablation", "Ablation (not in the paper): MDANN's potential, modular or global, with or without radial scaling",
                      settings_=(Setting("coupled-pendulum"), Setting("double-pendulum", (("m2", 100.0),)),
                                 Setting("double-pendulum", (("m2", 400.0),)))),

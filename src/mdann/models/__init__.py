@@ -23,7 +23,7 @@ from mdann.catalog import MODEL_NAMES, require_same_names
 from mdann.errors import ConfigurationError
 from mdann.mechanics import AbstractMechanicalSystem, body_count
 from mdann.models.base import AbstractDynamicsModel, Frozen, cast_floating, parameter_count, trainable_mask
-from mdann.models.black_box import MechanicsNN, NeuralODE
+from mdann.models.black_box import InAngles, MechanicsNN, NeuralODE
 from mdann.models.lagrangian import (
     ConstrainedLagrangian,
     FixedMass,
@@ -44,14 +44,31 @@ def _system_shape(system: AbstractMechanicalSystem, dim: int) -> tuple[int, int]
     return body_count(system.mass, dim), dim
 
 
-def build_node(system, dim, *, key, dtype, normalization=None, width: int = 256, depth: int = 3):
-    bodies, dim = _system_shape(system, dim)
-    return NeuralODE(bodies, dim, width=width, depth=depth, key=key, dtype=dtype)
+COORDINATES = {
+    "cartesian": "the bodies' Cartesian positions and velocities (the paper's setting)",
+    "angular": "the system's angular coordinates and rates, mapped back to Cartesian for scoring (the anchors' setting)",
+}
 
 
-def build_mechanics_nn(system, dim, *, key, dtype, normalization=None, width: int = 256, depth: int = 2):
+def _baseline(kind: type, system, dim: int, coords: str, *, key, dtype, **sizes) -> AbstractDynamicsModel:
+    """NODE or MechanicsNN on the Cartesian state, or on the system's angles (:class:`InAngles`)."""
     bodies, dim = _system_shape(system, dim)
-    return MechanicsNN(bodies, dim, width=width, depth=depth, key=key, dtype=dtype)
+    if coords not in COORDINATES:
+        raise ConfigurationError(f"unknown coords {coords!r}; choose from {', '.join(COORDINATES)}")
+    if coords == "cartesian":
+        return kind(bodies, dim, key=key, dtype=dtype, **sizes)
+    if getattr(system, "angles_per_body", None) is None:
+        raise ConfigurationError(f"coords=angular needs a system with angular coordinates (the pendulums); "
+                                 f"{getattr(system, 'name', type(system).__name__)} has none")
+    return InAngles(kind(bodies, system.angles_per_body, key=key, dtype=dtype, **sizes), Frozen(cast_floating(system, dtype)))
+
+
+def build_node(system, dim, *, key, dtype, normalization=None, width: int = 256, depth: int = 3, coords: str = "cartesian"):
+    return _baseline(NeuralODE, system, dim, coords, key=key, dtype=dtype, width=width, depth=depth)
+
+
+def build_mechanics_nn(system, dim, *, key, dtype, normalization=None, width: int = 256, depth: int = 2, coords: str = "cartesian"):
+    return _baseline(MechanicsNN, system, dim, coords, key=key, dtype=dtype, width=width, depth=depth)
 
 
 MASS_KINDS = {
@@ -182,7 +199,9 @@ __all__ = [
     "ConstrainedLagrangian",
     "FixedMass",
     "Frozen",
+    "COORDINATES",
     "FullMass",
+    "InAngles",
     "KnownRatioMass",
     "MASS_KINDS",
     "MLPPotential",

@@ -1,4 +1,5 @@
-"""The unconstrained baselines: Neural ODE and MechanicsNN (docs/method.md), on the Cartesian state."""
+"""The unconstrained baselines: Neural ODE and MechanicsNN (docs/method.md), on the Cartesian state or,
+wrapped in :class:`InAngles`, on a system's angular coordinates (the anchors' setting)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, PRNGKeyArray
 
-from mdann.models.base import AbstractDynamicsModel, State
+from mdann.models.base import AbstractDynamicsModel, Frozen, State
 from mdann.models.nets import MLP
 
 
@@ -65,3 +66,24 @@ class MechanicsNN(AbstractDynamicsModel):
         q_dot = (self.inverse_mass(q) @ p.reshape(-1)).reshape(q.shape)
         p_dot = self.force_net(jnp.concatenate([q.reshape(-1), p.reshape(-1)])).reshape(p.shape)
         return q_dot, p_dot
+
+
+class InAngles(AbstractDynamicsModel):
+    """A baseline learned on the system's angular coordinates (``coords=angular``): the Cartesian
+    initial state is mapped to angles and rates by the system's chart
+    (:meth:`~mdann.systems.base.AbstractBenchmarkSystem.to_angles`), ``inner`` (a NeuralODE or a
+    MechanicsNN sized for the angles) integrates them, and the result is mapped back to Cartesian
+    positions and velocities, which satisfy the constraints by construction and are scored like any
+    other model's."""
+
+    inner: AbstractDynamicsModel
+    chart: Frozen
+
+    def encode(self, q: Array, v: Array) -> State:
+        return self.inner.encode(*self.chart.value.to_angles(q, v))
+
+    def decode(self, z: State) -> State:
+        return self.chart.value.from_angles(*self.inner.decode(z))
+
+    def vector_field(self, t: Array, z: State) -> State:
+        return self.inner.vector_field(t, z)

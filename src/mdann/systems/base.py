@@ -67,6 +67,20 @@ class AbstractBenchmarkSystem(AbstractMechanicalSystem):
         """What a dataset's sidecar records to rebuild this system (:func:`mdann.systems.system_from_record`)."""
         return {"name": self.name, "parameters": self.parameters()}
 
+    @property
+    def angles_per_body(self) -> int | None:
+        """Generalized coordinates per body of :meth:`to_angles` (None: the system has no angular chart)."""
+        return None
+
+    def to_angles(self, q: Array, v: Array) -> tuple[Array, Array]:
+        """Generalized (angular) coordinates and their rates, ``(bodies, angles_per_body)`` each, of a
+        Cartesian state on the constraint manifold: the chart of the anchors' angular baselines."""
+        raise ConfigurationError(f"the {self.name} system has no angular coordinates; use the Cartesian ones")
+
+    def from_angles(self, angles: Array, rates: Array) -> tuple[Array, Array]:
+        """The Cartesian state of :meth:`to_angles`' coordinates: on the constraint manifold by construction."""
+        raise ConfigurationError(f"the {self.name} system has no angular coordinates; use the Cartesian ones")
+
     @abc.abstractmethod
     def raw_initial_state(self, key: PRNGKeyArray) -> tuple[Array, Array]:
         """One sampled state ``(q, v)`` before projection onto the constraint manifold."""

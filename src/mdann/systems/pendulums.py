@@ -67,6 +67,24 @@ class ChainPendulum(AbstractBenchmarkSystem):
         links = jnp.diff(q, axis=0, prepend=jnp.zeros_like(q[:1]))
         return jnp.sum(links**2, axis=-1) - self.lengths**2
 
+    @property
+    def angles_per_body(self) -> int:
+        return 1
+
+    def to_angles(self, q: Array, v: Array) -> tuple[Array, Array]:
+        """Each link's absolute angle from the downward vertical, ``link = ℓ (sin θ, −cos θ)``, and its rate."""
+        link = jnp.diff(q, axis=0, prepend=jnp.zeros_like(q[:1]))
+        link_rate = jnp.diff(v, axis=0, prepend=jnp.zeros_like(v[:1]))
+        angles = jnp.arctan2(link[:, 0], -link[:, 1])
+        rates = (link[:, 0] * link_rate[:, 1] - link[:, 1] * link_rate[:, 0]) / jnp.sum(link**2, axis=-1)
+        return angles[:, None], rates[:, None]
+
+    def from_angles(self, angles: Array, rates: Array) -> tuple[Array, Array]:
+        theta, omega = angles[:, 0], rates[:, 0]
+        links = self.lengths[:, None] * jnp.stack([jnp.sin(theta), -jnp.cos(theta)], axis=-1)
+        link_rates = (self.lengths * omega)[:, None] * jnp.stack([jnp.cos(theta), jnp.sin(theta)], axis=-1)
+        return jnp.cumsum(links, axis=0), jnp.cumsum(link_rates, axis=0)
+
     def raw_initial_state(self, key: PRNGKeyArray) -> tuple[Array, Array]:
         """Finzi's chain sampler: N(0,1) absolute angles and rates, 0.2 position jitter, velocity remix."""
         angle_key, rate_key, jitter_key, noise_key = jax.random.split(key, 4)
@@ -152,6 +170,37 @@ class CoupledPendulum(AbstractBenchmarkSystem):
     def dim(self) -> int:
         return 2 if self.planar else 3
 
+    @property
+    def angles_per_body(self) -> int:
+        return 1 if self.planar else 2
+
+    def _direction(self, angles: Array) -> Array:
+        """The unit vector from pivot to bob: planar ``(sin θ, −cos θ)``; spherical (Finzi's chart, singular
+        only along ±x, far from hanging) ``(−cos θ, sin φ sin θ, cos φ sin θ)`` for angles ``(φ, θ)``."""
+        if self.planar:
+            return jnp.concatenate([jnp.sin(angles), -jnp.cos(angles)], axis=-1)
+        phi, theta = angles[:, :1], angles[:, 1:]
+        return jnp.concatenate([-jnp.cos(theta), jnp.sin(phi) * jnp.sin(theta), jnp.cos(phi) * jnp.sin(theta)], -1)
+
+    def to_angles(self, q: Array, v: Array) -> tuple[Array, Array]:
+        """Each bob's angles in the chart of :meth:`_direction` and their rates."""
+        unit, unit_rate = (q - self.pivots()) / self.length, v / self.length
+        if self.planar:
+            angles = jnp.arctan2(unit[:, 0], -unit[:, 1])
+            return angles[:, None], (unit[:, 0] * unit_rate[:, 1] - unit[:, 1] * unit_rate[:, 0])[:, None]
+        theta = jnp.arccos(jnp.clip(-unit[:, 0], -1.0, 1.0))
+        phi = jnp.pi + jnp.arctan2(-unit[:, 1], -unit[:, 2])  # in (0, 2π): hanging (φ = π) far from the branch cut
+        d_phi = jnp.stack([jnp.zeros_like(phi), jnp.cos(phi) * jnp.sin(theta), -jnp.sin(phi) * jnp.sin(theta)], -1)
+        d_theta = jnp.stack([jnp.sin(theta), jnp.sin(phi) * jnp.cos(theta), jnp.cos(phi) * jnp.cos(theta)], -1)
+        # the chart's tangent vectors are orthogonal, of lengths sin θ and 1
+        phi_rate = jnp.sum(d_phi * unit_rate, -1) / jnp.sin(theta) ** 2
+        theta_rate = jnp.sum(d_theta * unit_rate, -1)
+        return jnp.stack([phi, theta], -1), jnp.stack([phi_rate, theta_rate], -1)
+
+    def from_angles(self, angles: Array, rates: Array) -> tuple[Array, Array]:
+        unit, unit_rate = jax.jvp(self._direction, (angles,), (rates,))
+        return self.pivots() + self.length * unit, self.length * unit_rate
+
     def pivots(self) -> Float[Array, "bodies dim"]:
         """Pivot points, ``spacing`` apart along x."""
         bodies = self.mass.shape[0]
@@ -175,15 +224,8 @@ class CoupledPendulum(AbstractBenchmarkSystem):
         dtype = self.length.dtype
         if self.planar:
             angles = 0.3 * jax.random.normal(angle_key, (bodies, 1), dtype)
-            direction = lambda a: jnp.concatenate([jnp.sin(a), -jnp.cos(a)], axis=-1)  # noqa: E731
         else:
             angles = jnp.array([jnp.pi, jnp.pi / 2], dtype) + 0.3 * jax.random.normal(angle_key, (bodies, 2), dtype)
-
-            def direction(a):
-                phi, theta = a[:, :1], a[:, 1:]
-                return jnp.concatenate([-jnp.cos(theta), jnp.sin(phi) * jnp.sin(theta), jnp.cos(phi) * jnp.sin(theta)], -1)
-
         rates = 0.3 * jax.random.normal(rate_key, angles.shape, dtype)
-        unit, unit_rate = jax.jvp(direction, (angles,), (rates,))
-        return self.pivots() + self.length * unit, self.length * unit_rate
+        return self.from_angles(angles, rates)
 
