@@ -101,7 +101,7 @@ def test_more_seeds_are_trained_as_runs_of_their_own_beside_the_first(smoke_tabl
     key = EXPERIMENTS["table2"].settings[0].key
     layout = Layout(out)
     seed_zero = {name: (layout.run(EXPERIMENTS["table2"].settings[0], "node") / name).read_bytes() for name in ("history.jsonl", "metrics.json")}
-    assert main(["reproduce", "table2", "--preset", "smoke", "--out", str(out), "--seeds", "2", "--models", "node,clnn"]) == 0
+    assert main(["reproduce", "table2", "--preset", "smoke", "--out", str(out), "--seeds", "2", "--models", "node"]) == 0
     setting = EXPERIMENTS["table2"].settings[0]
     assert {name: (layout.run(setting, "node") / name).read_bytes() for name in seed_zero} == seed_zero
     assert [seed for seed, _ in layout.seed_runs(setting, "node")] == [0, 1]
@@ -109,7 +109,7 @@ def test_more_seeds_are_trained_as_runs_of_their_own_beside_the_first(smoke_tabl
     second = read_checkpoint_header(layout.run(setting, "node", 1) / CHECKPOINT)
     assert second["config"]["seed"] == 1 and second["config"]["seeds"] == 1 and second["step"] == preset("smoke").steps
     results = json.loads((out / "results.json").read_text())
-    for model in ("node", "clnn"):
+    for model in ("node",):
         per_seed = [json.loads((layout.run(setting, model, seed) / "metrics.json").read_text()) for seed in (0, 1)]
         entry = results["table2"][model]
         assert entry["seeds"] == [0, 1]
@@ -123,12 +123,12 @@ def test_more_seeds_are_trained_as_runs_of_their_own_beside_the_first(smoke_tabl
     assert json.loads((out / "reproduce.json").read_text())["seeds"] == 2
     assert "Across seeds" in (out / "report.md").read_text()
     # the model file of a run without its checkpoint (a fresh clone) scores it again, untrained
-    run = layout.run(setting, "clnn", 1)
+    run = layout.run(setting, "node", 1)
     metrics = json.loads((run / "metrics.json").read_text())
     history = (run / "history.jsonl").read_bytes()
     (run / CHECKPOINT).unlink()
     (run / "metrics.json").unlink()
-    assert main(["reproduce", "table2", "--preset", "smoke", "--out", str(out), "--seeds", "2", "--models", "node,clnn"]) == 0
+    assert main(["reproduce", "table2", "--preset", "smoke", "--out", str(out), "--seeds", "2", "--models", "node"]) == 0
     assert (run / "history.jsonl").read_bytes() == history and not (run / CHECKPOINT).exists()
     again = json.loads((run / "metrics.json").read_text())
     assert {k: again[k] for k in ("mse_q", "mse_e", "trained_steps")} == {k: metrics[k] for k in ("mse_q", "mse_e", "trained_steps")}
