@@ -239,8 +239,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="run the paper's experiments: datasets, the four methods, evaluation, the mast, report and figures",
         description=(
             "Reproduce EXPERIMENT (the paper's table1, table2, stiffness, table3, or all four; or coupling, a sweep of the "
-            "coupled pendulum's spring constant, or noise, CLNN's and MDANN's errors against the noise on the double pendulum's "
-            "training data; neither is in the paper) with the budget of --preset into DIR: "
+            "coupled pendulum's spring constant; noise, CLNN's and MDANN's errors against the noise on the double pendulum's "
+            "training data; angular, NODE and MechanicsNN on the systems' angles beside the Cartesian ones; or ablation, MDANN's "
+            "potential modular or global, with or without radial scaling, compared by paired tests; none of these is in the "
+            "paper) with the budget of --preset into DIR: "
             "report.md, results.json, figures/. Run the same command again to resume an interrupted reproduction."
         ),
     )
