@@ -99,7 +99,7 @@ def test_the_ablation_collects_paired_differences_over_the_seeds_both_arms_have(
                        "mse_e": stat, "mse_q_5s": stat, "mse_e_5s": stat, "max_constraint_violation": 0.0, "fallback_rollouts": 0,
                        "failed_rollouts": 0, "per_trajectory": {"mse_q": errors, "mse_e": errors}}
             run.joinpath("metrics.json").write_text(json.dumps(metrics))
-    table, _ = experiment.collect(layout, None)
+    table, pairs = experiment.collect(layout, None)
     rows = {(r["first"], r["second"], r["metric"]): r for r in table["paired"][setting.key]}
     scale = rows["mdann", "mdann-single-scale", "mse_e"]
     assert scale["seeds"] == [0, 1] and scale["pairs"] == 10  # seed 2 has no partner
@@ -112,3 +112,6 @@ def test_the_ablation_collects_paired_differences_over_the_seeds_both_arms_have(
     assert "| double-pendulum-m2=100 | scales 1…16 against one scale, modular potential | MSE_E | 2 | 10 |" in text
     assert "not started" in text
     assert experiment.reported_methods() == ABLATION_ARMS
+    layout.figures.mkdir()
+    assert experiment.draw_figures(layout, table, pairs) == ["ablation_paired.png"]
+    assert (layout.figures / "ablation_paired.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

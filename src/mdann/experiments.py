@@ -619,17 +619,24 @@ def paired_comparison(first: list[list[float]], second: list[list[float]]) -> di
     import numpy as np
     from scipy.stats import wilcoxon
 
-    a = np.concatenate([np.asarray(x, dtype=float) for x in first]) if first else np.zeros(0)
-    b = np.concatenate([np.asarray(x, dtype=float) for x in second]) if second else np.zeros(0)
-    if a.size == 0 or a.size != b.size:
+    if not first or sum(len(x) for x in first) == 0 or [len(x) for x in first] != [len(x) for x in second]:
         return None
-    with np.errstate(divide="ignore", invalid="ignore"):
-        log_ratio = np.log10(np.maximum(a, 1e-300)) - np.log10(np.maximum(b, 1e-300))
-    log_ratio = np.where(np.isnan(log_ratio), 0.0, np.clip(log_ratio, -1e6, 1e6))  # inf against inf is a tie
+    log_ratio = np.clip(_log_ratios(first, second), -1e6, 1e6)  # an infinite error ranks beyond every finite ratio
     nonzero = log_ratio[log_ratio != 0]
     p_value = float(wilcoxon(nonzero).pvalue) if nonzero.size >= 2 else 1.0
-    return {"pairs": int(a.size), "median_ratio": float(10 ** np.median(log_ratio)), "share_lower": float(np.mean(log_ratio < 0)),
-            "p_value": p_value}
+    return {"pairs": int(log_ratio.size), "median_ratio": float(10 ** np.median(log_ratio)),
+            "share_lower": float(np.mean(log_ratio < 0)), "p_value": p_value}
+
+
+def _log_ratios(first: list[list[float]], second: list[list[float]]) -> Any:
+    """``log10(first / second)`` of every pair (the seeds' lists concatenated); infinite against
+    infinite (two diverged rollouts) is a tie."""
+    import numpy as np
+
+    a, b = (np.concatenate([np.asarray(x, dtype=float) for x in arms]) for arms in (first, second))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratios = np.log10(np.maximum(a, 1e-300)) - np.log10(np.maximum(b, 1e-300))
+    return np.where(np.isnan(ratios), 0.0, ratios)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -655,6 +662,7 @@ class AblationGrid(AbstractExperiment):
     def collect(self, layout, carried):
         cells: dict[str, Any] = {}
         paired: dict[str, Any] = {}
+        pairs: dict[str, Any] = {}  # the figure's data: setting -> metric -> comparison -> (first's, second's) per seed
         for setting in self.settings:
             for method in ABLATION_ARMS:
                 entry = run_entry(layout, setting, method)
@@ -668,9 +676,11 @@ class AblationGrid(AbstractExperiment):
                     result = paired_comparison([a[s] for s in common], [b[s] for s in common])
                     if result is not None:
                         rows.append({"first": first, "second": second, "comparison": what, "metric": key, "seeds": common, **result})
+                        pairs.setdefault(setting.key, {}).setdefault(key, {})[what] = (
+                            [a[s] for s in common], [b[s] for s in common])
             if rows:
                 paired[setting.key] = rows
-        return {"cells": cells, "paired": paired}, None
+        return {"cells": cells, "paired": paired}, pairs
 
     def floor(self, layout):
         entries = {setting.key: entry for setting in self.settings if (entry := floor_entry(layout, setting)) is not None}
@@ -684,7 +694,22 @@ class AblationGrid(AbstractExperiment):
         return cells
 
     def draw_figures(self, layout, table, per_trajectory):
-        return []
+        """``ablation_paired.png``: the paired log ratios of every comparison, one panel per setting, by the
+        tight solver's MSE_E where every setting has it, else the protocol's."""
+        if not per_trajectory:
+            return []
+        from mdann import figures
+
+        metric = "mse_e_tight" if all("mse_e_tight" in by_metric for by_metric in per_trajectory.values()) else "mse_e"
+        panels = {}
+        for key, by_metric in per_trajectory.items():
+            if metric in by_metric:
+                panels[key] = {what: _log_ratios(first, second) for what, (first, second) in by_metric[metric].items()}
+        if not panels:
+            return []
+        path = layout.figures / f"{self.name}_paired.png"
+        figures.paired_ratio_figure(panels, path, title=self.title, metric="MSE_E (tight solver)" if metric == "mse_e_tight" else "MSE_E")
+        return [path.name]
 
     def markdown(self, table, files, seeds, waiting, floor, carried_source):
         lines = [f"## {self.title}", "",
@@ -712,6 +737,7 @@ class AblationGrid(AbstractExperiment):
                              f"{row['median_ratio']:.3g} | {100 * row['share_lower']:.0f} % | {row['p_value']:.2g} |")
         if not table.get("paired"):
             lines.append("| — | no pair of arms evaluated yet | | | | | | |")
+        lines += [""] + [f"![{file}](figures/{file})" for file in files]
         return lines + [""]
 
     def console(self, results):

@@ -273,6 +273,29 @@ def stiffness_figure(
     plt.close(figure)
 
 
+def paired_ratio_figure(panels: Mapping[str, Mapping[str, np.ndarray]], path: Path, *, title: str, metric: str) -> None:
+    """The ablation's paired comparisons: per panel (a setting), one horizontal box per comparison of
+    the per-pair ``log10`` error ratios (first arm over second; left of 0 favours the first), with the
+    median marked. One statistic for every box: the distribution of paired ratios."""
+    plt = _pyplot()
+    figure, axes = plt.subplots(1, len(panels), figsize=(5.0 * len(panels), 0.6 + 0.55 * max(len(c) for c in panels.values())),
+                                squeeze=False, sharey=True)
+    for axis, (panel, comparisons) in zip(axes[0], panels.items()):
+        labels = list(comparisons)[::-1]  # the first comparison on top
+        data = [np.clip(np.asarray(comparisons[label], dtype=float), -12, 12) for label in labels]
+        axis.boxplot(data, orientation="horizontal", widths=0.5, showfliers=True, flierprops={"markersize": 2, "alpha": 0.5})
+        axis.axvline(0.0, color="0.3", lw=0.8)
+        axis.set_yticks(range(1, len(labels) + 1), labels, fontsize=7)
+        axis.set_xlabel("log10 ratio, first arm / second", fontsize=8)
+        axis.set_title(panel, fontsize=9)
+        axis.grid(True, axis="x", alpha=0.3)
+    figure.suptitle(f"{title}\npaired {metric} ratios per test trajectory and seed; left of 0 favours the first arm "
+                    "(clipped to ±12)", fontsize=9)
+    figure.tight_layout()
+    _save(figure, path)
+    plt.close(figure)
+
+
 def _mast_segments(mast, q: np.ndarray) -> list[np.ndarray]:
     """Line segments of one mast configuration: every rod, and the edges of every level."""
     from mdann.systems.mast import rod_nodes
