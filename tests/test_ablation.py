@@ -112,6 +112,8 @@ def test_the_ablation_collects_paired_differences_over_the_seeds_both_arms_have(
     assert "| double-pendulum-m2=100 | scales 1…16 against one scale, modular potential | MSE_E | 2 | 10 |" in text
     assert "not started" in text
     assert experiment.reported_methods() == ABLATION_ARMS
+    console = experiment.console({"ablation": table})
+    assert console[0].startswith("setting") and len(console) == 1 + len(table["paired"][setting.key])
     layout.figures.mkdir()
     assert experiment.draw_figures(layout, table, pairs) == ["ablation_paired.png"]
     assert (layout.figures / "ablation_paired.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -86,3 +86,5 @@ def test_the_angular_experiment_sets_each_baseline_beside_its_cartesian_form():
     text = "\n".join(experiment.markdown(table, [], 1, {"node": {"coupled-pendulum": "not started"}}, {}, None))
     assert "| coupled-pendulum | NODE, angular | 1.000e-02 ± 2.00e-02 | 3.000e+00 ± 1.00e+00 | — | 2.0e-07 | 0 / 0 |" in text
     assert "| coupled-pendulum | NODE | not started |" in text
+    console = experiment.console({"angular": table})
+    assert console[0].startswith("setting") and "NODE, angular" in console[1] and "1.00e-02" in console[1]  # the CLI prints the title

@@ -741,7 +741,7 @@ class AblationGrid(AbstractExperiment):
         return lines + [""]
 
     def console(self, results):
-        lines = [self.title, f"{'setting':<24}{'comparison':<52}{'error':<22}{'ratio':>8}{'p':>10}"]
+        lines = [f"{'setting':<24}{'comparison':<52}{'error':<22}{'ratio':>8}{'p':>10}"]
         names = {"mse_e_tight": "MSE_E (tight)", "mse_e": "MSE_E", "mse_q": "MSE_q"}
         for key, rows in results.get(self.name, {}).get("paired", {}).items():
             for row in rows:
@@ -809,7 +809,7 @@ class CoordinateComparison(AbstractExperiment):
         return lines + [""]
 
     def console(self, results):
-        lines = [self.title, f"{'setting':<26}{'method':<24}{'MSE_q':>22}{'MSE_E':>22}"]
+        lines = [f"{'setting':<26}{'method':<24}{'MSE_q':>22}{'MSE_E':>22}"]
         for key, by_method in results.get(self.name, {}).items():
             for method, entry in by_method.items():
                 lines.append(f"{key:<26}{LABELS[method]:<24}{_cell(entry.get('mse_q')):>22}{_cell(entry.get('mse_e')):>22}")
