@@ -341,13 +341,15 @@ class MethodTable(AbstractExperiment):
             lines += [f"Across seeds (mean ± std over the seeds evaluated so far, of {seeds}, of each seed's mean over the test "
                       "trajectories; the table above shows the lowest seed's mean ± std over trajectories):", "",
                       "| method | seeds | MSE_q | MSE_E | MSE_q first 5 s | MSE_E first 5 s |", "|---|---|---|---|---|---|"]
-            for model in MODEL_ORDER:
-                entry = table.get(model, {})
-                if "mse_q_across_seeds" in entry:
-                    lines.append(
-                        f"| {LABELS[model]} | {', '.join(str(seed) for seed in entry.get('seeds', []))} | "
-                        + " | ".join(_value(entry.get(f"{k}_across_seeds")) for k in ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s")) + " |"
-                    )
+            several = [model for model in MODEL_ORDER if "mse_q_across_seeds" in table.get(model, {})]
+            for model in several:
+                entry = table[model]
+                lines.append(
+                    f"| {LABELS[model]} | {', '.join(str(seed) for seed in entry.get('seeds', []))} | "
+                    + " | ".join(_value(entry.get(f"{k}_across_seeds")) for k in ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s")) + " |"
+                )
+            if not several:
+                lines.append("| — | no method has two or more seeds evaluated yet | | | | |")
             lines.append("")
         lines += [f"![{file}](figures/{file})" for file in files]
         return lines + [""]
