@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -31,7 +32,7 @@ def test_the_global_potential_is_the_sum_of_its_subnetworks_at_the_scaled_positi
     x = ((q - center) / spread).reshape(-1)
     expected = 0.0
     for k, alpha in enumerate(potential.scales):  # each subnetwork called on its own
-        net = jax.tree_util.tree_map(lambda leaf: leaf[k] if eqx_array(leaf) else leaf, potential.nets)
+        net = jax.tree_util.tree_map(lambda leaf: leaf[k] if eqx.is_array(leaf) else leaf, potential.nets)
         expected += net(alpha * x)
     np.testing.assert_allclose(potential(q), expected, rtol=1e-12)
     force = jax.grad(potential)(q)  # the force the KKT core uses, against central differences
@@ -39,10 +40,6 @@ def test_the_global_potential_is_the_sum_of_its_subnetworks_at_the_scaled_positi
     for index in np.ndindex(q.shape):
         bump = jnp.zeros_like(q).at[index].set(step)
         np.testing.assert_allclose(force[index], (potential(q + bump) - potential(q - bump)) / (2 * step), rtol=1e-6, atol=1e-9)
-
-
-def eqx_array(leaf) -> bool:
-    return isinstance(leaf, jax.Array)
 
 
 def test_the_global_arm_has_about_mdanns_parameters_and_bad_options_are_refused():

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, ClassVar
 
 from mdann import _io, paper
@@ -162,6 +162,10 @@ def _curves(path) -> dict[str, Any] | None:
         return {key: archive[key] for key in archive.files}
 
 
+def _setting_key(setting: Setting) -> str:
+    return setting.key
+
+
 # --------------------------------------------------------------------------------------------------
 # The experiments
 
@@ -224,6 +228,20 @@ class AbstractExperiment(abc.ABC):
         path = layout.figures / f"{self.name}_training_loss.png"
         figures.training_loss_figure(histories, path, title=f"{self.title}: training loss")
         return [path.name]
+
+    def _floors_by(self, layout: Layout, key: Callable[[Setting], str]) -> dict[str, Any] | None:
+        """The exact dynamics' entry of each of :attr:`settings` that has one, by ``key(setting)`` (None without any)."""
+        entries = {key(setting): entry for setting in self.settings if (entry := floor_entry(layout, setting)) is not None}
+        return entries or None
+
+    def _statuses_by(self, layout: Layout, preset: dict[str, Any], failures: list[str], carried: dict[str, Any] | None,
+                     key: Callable[[Setting], str]) -> dict[str, Any]:
+        """``{method: {key(setting): status}}`` of every cell of :attr:`settings` without a result."""
+        cells: dict[str, Any] = {}
+        for setting in self.settings:
+            for method, status in self._method_statuses(layout, setting, preset, failures, carried).items():
+                cells.setdefault(method, {})[key(setting)] = status
+        return cells
 
     def _method_statuses(self, layout: Layout, setting: Setting, preset: dict[str, Any], failures: list[str],
                          carried: dict[str, Any] | None) -> dict[str, str]:
@@ -424,15 +442,10 @@ class ParameterSweep(AbstractExperiment):
         return table, boxes
 
     def floor(self, layout):
-        entries = {self._key(setting): entry for setting in self.settings if (entry := floor_entry(layout, setting)) is not None}
-        return entries or None
+        return self._floors_by(layout, self._key)
 
     def pending(self, layout, preset, failures, carried):
-        cells: dict[str, Any] = {}
-        for setting in self.settings:
-            for model, status in self._method_statuses(layout, setting, preset, failures, carried).items():
-                cells.setdefault(model, {})[self._key(setting)] = status
-        return cells
+        return self._statuses_by(layout, preset, failures, carried, self._key)
 
     def draw_figures(self, layout, table, per_trajectory):
         losses = self._draw_training_losses(layout, {f"{self.parameter} = {self._key(s)}": s for s in self.settings})
@@ -685,15 +698,10 @@ class AblationGrid(AbstractExperiment):
         return {"cells": cells, "paired": paired}, pairs
 
     def floor(self, layout):
-        entries = {setting.key: entry for setting in self.settings if (entry := floor_entry(layout, setting)) is not None}
-        return entries or None
+        return self._floors_by(layout, _setting_key)
 
     def pending(self, layout, preset, failures, carried):
-        cells: dict[str, Any] = {}
-        for setting in self.settings:
-            for method, status in self._method_statuses(layout, setting, preset, failures, None).items():
-                cells.setdefault(method, {})[setting.key] = status
-        return cells
+        return self._statuses_by(layout, preset, failures, None, _setting_key)
 
     def draw_figures(self, layout, table, per_trajectory):
         """``ablation_paired.png``: the paired log ratios of every comparison, one panel per setting, by the
@@ -777,15 +785,10 @@ class CoordinateComparison(AbstractExperiment):
         return table, None
 
     def floor(self, layout):
-        entries = {setting.key: entry for setting in self.settings if (entry := floor_entry(layout, setting)) is not None}
-        return entries or None
+        return self._floors_by(layout, _setting_key)
 
     def pending(self, layout, preset, failures, carried):
-        cells: dict[str, Any] = {}
-        for setting in self.settings:
-            for method, status in self._method_statuses(layout, setting, preset, failures, carried).items():
-                cells.setdefault(method, {})[setting.key] = status
-        return cells
+        return self._statuses_by(layout, preset, failures, carried, _setting_key)
 
     def draw_figures(self, layout, table, per_trajectory):
         return []
