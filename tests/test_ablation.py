@@ -79,6 +79,22 @@ def test_a_paired_comparison_matches_its_definition():
     assert paired_comparison([], []) is None
 
 
+def _write_metrics(run, mse_e: list[float], mse_q: list[float] | None = None) -> list[float]:
+    """A run directory evaluated with these per-trajectory errors (``mse_q`` defaults to ``mse_e``)."""
+    mse_q = mse_e if mse_q is None else mse_q
+    run.mkdir(parents=True)
+
+    def stat(errors):
+        return {"mean": float(np.mean(errors)), "std": float(np.std(errors))}
+
+    metrics = {"model": "mdann", "system": "double-pendulum", "integrator": "dopri5", "n_trajectories": len(mse_e),
+               "mse_q": stat(mse_q), "mse_e": stat(mse_e), "mse_q_5s": stat(mse_q), "mse_e_5s": stat(mse_e),
+               "max_constraint_violation": 0.0, "fallback_rollouts": 0, "failed_rollouts": 0,
+               "per_trajectory": {"mse_q": mse_q, "mse_e": mse_e}}
+    run.joinpath("metrics.json").write_text(json.dumps(metrics))
+    return mse_e
+
+
 def test_the_ablation_collects_paired_differences_over_the_seeds_both_arms_have(tmp_path):
     layout = Layout(tmp_path)
     experiment = EXPERIMENTS["ablation"]
@@ -87,15 +103,7 @@ def test_the_ablation_collects_paired_differences_over_the_seeds_both_arms_have(
     values = {}
     for method, seeds in (("mdann", (0, 1)), ("mdann-single-scale", (0, 1, 2)), ("mdann-global", (0,))):
         for seed in seeds:
-            run = layout.run(setting, method, seed)
-            run.mkdir(parents=True)
-            errors = list(10 ** rng.normal(size=5))
-            values[method, seed] = errors
-            stat = {"mean": float(np.mean(errors)), "std": float(np.std(errors))}
-            metrics = {"model": "mdann", "system": "double-pendulum", "integrator": "dopri5", "n_trajectories": 5, "mse_q": stat,
-                       "mse_e": stat, "mse_q_5s": stat, "mse_e_5s": stat, "max_constraint_violation": 0.0, "fallback_rollouts": 0,
-                       "failed_rollouts": 0, "per_trajectory": {"mse_q": errors, "mse_e": errors}}
-            run.joinpath("metrics.json").write_text(json.dumps(metrics))
+            values[method, seed] = _write_metrics(layout.run(setting, method, seed), list(10 ** rng.normal(size=5)))
     table, pairs = experiment.collect(layout, None)
     rows = {(r["first"], r["second"], r["metric"]): r for r in table["paired"][setting.key]}
     scale = rows["mdann", "mdann-single-scale", "mse_e"]
@@ -114,3 +122,55 @@ def test_the_ablation_collects_paired_differences_over_the_seeds_both_arms_have(
     layout.figures.mkdir()
     assert experiment.draw_figures(layout, table, pairs) == ["ablation_paired.png"]
     assert (layout.figures / "ablation_paired.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_mdann_is_compared_with_each_baseline_by_paired_differences_in_the_tables_and_the_sweep(tmp_path):
+    """Table 2's and the sweep's MDANN entries carry its paired comparison with each baseline evaluated
+    beside it (scipy's Wilcoxon test of the log ratios, computed here directly), and the claims table
+    judges "MDANN outperforms every baseline" by them: reproduced with two seeds where MDANN is lower
+    throughout, not reproduced once a baseline is as good."""
+    from mdann.claims import NOT_REPRODUCED, REPRODUCED, evaluate_claims
+    from mdann.report import collect
+
+    layout = Layout(tmp_path)
+    setting = EXPERIMENTS["table2"].settings[0]
+    rng = np.random.default_rng(2)
+    values = {}
+    for method, seeds, scale in (("mdann", (0, 1), 1.0), ("clnn", (0, 1), 10.0), ("node", (0,), 100.0)):
+        for seed in seeds:
+            energy, position = (list(scale * 10 ** rng.normal(size=12)) for _ in range(2))
+            values[method, seed] = (_write_metrics(layout.run(setting, method, seed), energy, position), position)
+    results, _ = collect(layout, ["table2", "stiffness"])
+    rows = {(r["second"], r["metric"]): r for r in results["table2"]["mdann"]["paired"]}
+    assert set(rows) == {("clnn", "mse_e"), ("clnn", "mse_q"), ("node", "mse_e"), ("node", "mse_q")}
+    assert rows["clnn", "mse_e"]["seeds"] == [0, 1] and rows["node", "mse_q"]["seeds"] == [0]
+    log_ratio = np.log10(np.concatenate([values["mdann", s][0] for s in (0, 1)]) / np.concatenate([values["clnn", s][0] for s in (0, 1)]))
+    assert rows["clnn", "mse_e"]["p_value"] == pytest.approx(wilcoxon(log_ratio).pvalue)
+    assert rows["clnn", "mse_e"]["median_ratio"] == pytest.approx(10 ** np.median(log_ratio))
+    assert results["stiffness"]["mdann"]["100"]["paired"] == results["table2"]["mdann"]["paired"]  # the same runs
+
+    def verdict(name, start):
+        return next(c for c in evaluate_claims(results, [name]) if c.claim.startswith(start)).verdict
+
+    assert rows["clnn", "mse_e"]["p_value"] < 0.05 and rows["clnn", "mse_q"]["p_value"] < 0.05
+    assert verdict("table2", "Table 2 (double pendulum, m2 = 100): MDANN outperforms") == (
+        f"{REPRODUCED} where two or more seeds are in; the rest one seed; not yet compared with MechanicsNN")  # NODE has one seed
+    table = "\n".join(EXPERIMENTS["table2"].markdown(results["table2"], [], 2, {}, {}, None))
+    assert "| double-pendulum-m2=100 | MDANN against CLNN | MSE_E | 2 | 24 |" in table
+
+    assert verdict("stiffness", "Figure 7: MDANN outperforms") == (  # the masses without runs, named
+        f"{REPRODUCED} where two or more seeds are in; the rest one seed; not yet compared with MechanicsNN at m2 = 100; "
+        + "; ".join(f"NODE, MechanicsNN, CLNN at m2 = {m}" for m in (200, 300, 400)))
+
+    layout = Layout(tmp_path / "tie")  # CLNN twice and half MDANN's errors by turns: a median ratio of exactly 1
+    for seed in (0, 1):
+        energy, position = values["mdann", seed]
+        _write_metrics(layout.run(setting, "mdann", seed), energy, position)
+        turns = np.resize([2.0, 0.5], len(energy))
+        _write_metrics(layout.run(setting, "clnn", seed), list(turns * energy), list(turns * position))
+        _write_metrics(layout.run(setting, "node", seed), list(100 * np.asarray(energy)), list(100 * np.asarray(position)))
+    results, _ = collect(layout, ["table2", "stiffness"])
+    rows = {(r["second"], r["metric"]): r for r in results["stiffness"]["mdann"]["100"]["paired"]}
+    assert rows["clnn", "mse_e"]["median_ratio"] == pytest.approx(1.0) and rows["node", "mse_q"]["median_ratio"] == pytest.approx(0.01)
+    assert verdict("stiffness", "Figure 7: MDANN outperforms") == (
+        f"{NOT_REPRODUCED} at m2 = 100, against CLNN, MSE_q, m2 = 100, against CLNN, MSE_E")

@@ -14,10 +14,17 @@ def _entry(mse_q: float, mse_e: float, **extra) -> dict:
     return {"mse_q": {"mean": mse_q, "std": 0.0}, "mse_e": {"mean": mse_e, "std": 0.0}, **extra}
 
 
+def _paired(first: str, second: str, metric: str, ratio: float, p: float, seeds: int = 3) -> dict:
+    return {"first": first, "second": second, "metric": metric, "comparison": "", "seeds": list(range(seeds)),
+            "pairs": 100 * seeds, "median_ratio": ratio, "share_lower": 0.6, "p_value": p}
+
+
 def _as_paper(reported: dict) -> dict:
-    """Every method at exactly the paper's means."""
-    return {m: _entry(reported[m]["mse_q"][0], reported[m]["mse_e"][0], final_loss=1e-3 if m in ("node", "mechanics-nn") else 1e-2)
-            for m in MODELS}
+    """Every method at exactly the paper's means, MDANN ahead of each baseline in paired comparisons."""
+    table = {m: _entry(reported[m]["mse_q"][0], reported[m]["mse_e"][0], final_loss=1e-3 if m in ("node", "mechanics-nn") else 1e-2)
+             for m in MODELS}
+    table["mdann"]["paired"] = [_paired("mdann", m, metric, 0.5, 1e-4) for m in MODELS[:3] for metric in ("mse_q", "mse_e")]
+    return table
 
 
 def _by_claim(claims, start: str):
@@ -29,7 +36,7 @@ def _by_claim(claims, start: str):
 def test_the_papers_own_numbers_reproduce_every_table_claim():
     results = {"table1": _as_paper(paper.TABLE_1), "table2": _as_paper(paper.TABLE_2)}
     claims = evaluate_claims(results, ["table1", "table2"])
-    assert len(claims) == 2 * (1 + len(MODELS)) + 1
+    assert len(claims) == 2 * (2 + len(MODELS)) + 1
     assert all(c.verdict == REPRODUCED for c in claims), [c for c in claims if c.verdict != REPRODUCED]
     assert "2.590e-3" in _by_claim(claims, "Table 1, MDANN").claim  # the paper's text/table mismatch, named
 
@@ -38,7 +45,7 @@ def test_a_swapped_ranking_and_a_value_beyond_the_papers_spread_are_not_reproduc
     table = _as_paper(paper.TABLE_1)
     table["clnn"], table["mdann"] = copy.deepcopy(table["mdann"]), copy.deepcopy(table["clnn"])
     claims = evaluate_claims({"table1": table}, ["table1"])
-    assert _by_claim(claims, "Table 1 (coupled pendulum)").verdict == NOT_REPRODUCED
+    assert _by_claim(claims, "Table 1 (coupled pendulum): the methods rank").verdict == NOT_REPRODUCED
     mean, spread = paper.TABLE_1["mdann"]["mse_e"]
     assert mean + spread < table["mdann"]["mse_e"]["mean"]
     # CLNN's MSE_q (4.343e-2) lies within MDANN's reported 3.214e-2 ± 1.132e-2; its MSE_E (2.49) does not
@@ -63,10 +70,10 @@ def test_a_ranking_must_hold_for_every_seed():
         q, e = table[m]["mse_q"]["mean"], table[m]["mse_e"]["mean"]
         table[m].update(seeds=[0, 1], per_seed=[{"mse_q": {"mean": q, "std": 0}, "mse_e": {"mean": e, "std": 0}}] * 2,
                         mse_q_across_seeds={"mean": q, "std": 0}, mse_e_across_seeds={"mean": e, "std": 0})
-    assert _by_claim(evaluate_claims({"table1": table}, ["table1"]), "Table 1 (coupled").verdict == REPRODUCED
+    assert _by_claim(evaluate_claims({"table1": table}, ["table1"]), "Table 1 (coupled pendulum): the methods rank").verdict == REPRODUCED
     clnn_q = table["clnn"]["mse_q"]["mean"]
     table["mdann"]["per_seed"] = [table["mdann"]["per_seed"][0], {"mse_q": {"mean": 2 * clnn_q, "std": 0}, "mse_e": table["mdann"]["per_seed"][0]["mse_e"]}]
-    row = _by_claim(evaluate_claims({"table1": table}, ["table1"]), "Table 1 (coupled")
+    row = _by_claim(evaluate_claims({"table1": table}, ["table1"]), "Table 1 (coupled pendulum): the methods rank")
     assert row.verdict == NOT_REPRODUCED and "(2 seeds)" in row.statistic
 
 
@@ -111,10 +118,30 @@ def test_only_the_experiments_run_are_judged():
     assert not [c for c in claims if c.claim.startswith(("Table 1", "Figure 7", "Table 3", "Radial"))]
 
 
+def test_mdanns_lead_is_judged_by_its_paired_comparison_with_each_baseline():
+    table = _as_paper(paper.TABLE_1)
+
+    def verdict():
+        return _by_claim(evaluate_claims({"table1": table}, ["table1"]), "Table 1 (coupled pendulum): MDANN outperforms").verdict
+
+    table["mdann"]["paired"].append(_paired("mdann", "clnn", "mse_e_tight", 1.3, 1e-3))  # the tight solver's energy error rules
+    assert verdict() == f"{NOT_REPRODUCED} at against CLNN, MSE_E"
+    table["mdann"]["paired"][-1] = _paired("mdann", "clnn", "mse_e_tight", 0.9, 0.2)  # lower, but not significantly
+    assert verdict() == f"{NOT_REPRODUCED} at against CLNN, MSE_E"
+    table["mdann"]["paired"] = [row for row in table["mdann"]["paired"] if row["second"] != "node"]
+    table["mdann"]["paired"][-1] = _paired("mdann", "clnn", "mse_e_tight", 0.9, 0.01)
+    assert verdict() == f"{REPRODUCED}; not yet compared with NODE"
+    table["mdann"]["paired"] = [_paired(**{**row, "seeds": 1}) for row in
+                                ({k: r[k] for k in ("first", "second", "metric")} | {"ratio": r["median_ratio"], "p": r["p_value"]}
+                                 for r in table["mdann"]["paired"])]
+    assert verdict() == f"{NOT_TESTABLE} (one seed so far)"
+    del table["mdann"]["paired"]
+    assert verdict() == NOT_TESTABLE
+
+
 def test_an_ingredient_is_judged_by_the_ablations_paired_comparison():
     def row(first, second, ratio, p, seeds):
-        return {"first": first, "second": second, "metric": "mse_e_tight", "comparison": "", "seeds": list(range(seeds)),
-                "pairs": 100 * seeds, "median_ratio": ratio, "share_lower": 0.6, "p_value": p}
+        return _paired(first, second, "mse_e_tight", ratio, p, seeds)
 
     def results(ratio_100, p_100, ratio_400, p_400, seeds=3):
         return {"ablation": {"paired": {

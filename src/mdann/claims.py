@@ -10,7 +10,9 @@ The rules (also printed under the table, :data:`RULES`):
 - energy errors are read from the tight evaluation where a cell has one (the protocol's solver leaves
   an error of its own, the exact dynamics' floor, that hides the better models' errors);
 - an ingredient of MDANN (radial scaling, the modular potential) is judged by the ablation's paired
-  per-trajectory comparison with and without it: median ratio below 1 at p < 0.05, two or more seeds.
+  per-trajectory comparison with and without it: median ratio below 1 at p < 0.05, two or more seeds;
+- "MDANN outperforms the baselines" is judged the same way, by MDANN's paired comparison with each
+  baseline on each setting, in MSE_q and in MSE_E.
 
 Importable without JAX; reads only the ``results.json`` contents that :mod:`mdann.report` assembles.
 """
@@ -22,6 +24,7 @@ from typing import Any
 
 from mdann import paper
 from mdann.catalog import LABELS, MODEL_NAMES
+from mdann.experiments import STIFFNESS_MASSES
 
 REPRODUCED, NOT_REPRODUCED, NOT_TESTABLE = "reproduced", "not reproduced", "not testable here"
 TIGHT = "tight"
@@ -31,7 +34,8 @@ RULES = (
     "(matching or beating it); a ranking or trend when it holds for every evaluated seed's mean; energy errors come "
     "from the tight solver where a cell has it, since the protocol's solver alone leaves the exact dynamics' floor in "
     "every entry; an ingredient of MDANN when the ablation's paired per-trajectory comparison with and without it favours it at "
-    "p < 0.05 (Wilcoxon signed-rank, two or more seeds). Means are over test trajectories; with several seeds, the mean across "
+    "p < 0.05 (Wilcoxon signed-rank, two or more seeds), and MDANN's lead over the baselines by the same test of MDANN against "
+    "each of them. Means are over test trajectories; with several seeds, the mean across "
     "seeds of each seed's mean."
 )
 
@@ -201,39 +205,98 @@ def _baselines_overfit(results: dict[str, Any]) -> Claim:
     return Claim(claim, "; ".join(rows), "the last logged training loss (seed 0); overfitting needs a training loss at least as low", verdict)
 
 
-SIGNIFICANCE = 0.05  # a paired comparison favours an ingredient when its median ratio is below 1 at p below this
+SIGNIFICANCE = 0.05  # a paired comparison favours its first method when its median ratio is below 1 at p below this
+
+
+ENERGY_METRICS = ("mse_e_tight", "mse_e")  # the tight solver's where there is one
+
+
+def _comparison(rows: list[dict[str, Any]], first: str, second: str, metrics: tuple[str, ...]) -> dict[str, Any] | None:
+    """The paired comparison of ``first`` against ``second`` by the first of ``metrics`` that ``rows`` has."""
+    found = {c["metric"]: c for c in rows if c["first"] == first and c["second"] == second}
+    return next((found[metric] for metric in metrics if metric in found), None)
+
+
+def _judge_paired(claim: str, rows: list[tuple[str, dict[str, Any]]], statistic: str, missing: str) -> Claim:
+    """A claim that ``first`` beats ``second`` in every paired comparison of ``rows`` (label, comparison):
+    reproduced when each has its median ratio below 1 at Wilcoxon p < 0.05 with two or more seeds; not
+    reproduced when one with two or more seeds does not; not testable with fewer seeds (or ``missing``
+    when there is no comparison at all)."""
+    if not rows:
+        return Claim(claim, missing, "—", NOT_TESTABLE)
+    evidence = "; ".join(f"{label}: median ratio {c['median_ratio']:.3g}, lower in {100 * c['share_lower']:.0f} % of {c['pairs']} pairs, "
+                         f"p = {c['p_value']:.2g} ({len(c['seeds'])} seed(s))" for label, c in rows)
+    enough = [(label, c) for label, c in rows if len(c["seeds"]) >= 2]
+    helped = [c["median_ratio"] < 1 and c["p_value"] < SIGNIFICANCE for _, c in enough]
+    if not enough:
+        verdict = f"{NOT_TESTABLE} (one seed so far)"
+    elif not all(helped):
+        verdict = f"{NOT_REPRODUCED} at " + ", ".join(label for (label, _), ok in zip(enough, helped) if not ok)
+    elif len(enough) == len(rows):
+        verdict = REPRODUCED
+    else:
+        verdict = f"{REPRODUCED} where two or more seeds are in; the rest one seed"
+    return Claim(claim, evidence, statistic, verdict)
+
+
+def _metric_name(rows: list[tuple[str, dict[str, Any]]]) -> str:
+    energy = [c["metric"] for _, c in rows if c["metric"].startswith("mse_e")]
+    return "MSE_E by the tight solver" if energy and all(m == "mse_e_tight" for m in energy) else "MSE_E"
 
 
 def _ingredient(results: dict[str, Any], claim: str, first: str, second: str, systems: tuple[str, ...]) -> Claim:
     """An ingredient of MDANN judged by the ablation's paired comparison of arms ``first`` (with it)
-    and ``second`` (without) on every setting of ``systems``: reproduced when it lowers the energy error
-    there (median ratio below 1, Wilcoxon p < 0.05, two or more seeds), not reproduced when a setting
-    with two or more seeds shows no such effect."""
+    and ``second`` (without) on every setting of ``systems``: it must lower the energy error on each."""
     paired = results.get("ablation", {}).get("paired", {})
-    rows = []
-    for key, comparisons in paired.items():
-        if not key.startswith(systems):
-            continue
-        found = [c for c in comparisons if c["first"] == first and c["second"] == second and c["metric"] in ("mse_e_tight", "mse_e")]
-        if found:
-            rows.append((key, sorted(found, key=lambda c: c["metric"] != "mse_e_tight")[0]))  # the tight solver's where there is one
-    if not rows:
-        return Claim(claim, "the ablation (`mdann reproduce ablation`) has not evaluated both arms yet; results/ablation/ holds one seed "
-                     "of a single-scale MDANN, not a paired test", "—", NOT_TESTABLE)
-    evidence = "; ".join(f"{key}: median ratio {c['median_ratio']:.3g}, lower in {100 * c['share_lower']:.0f} % of {c['pairs']} pairs, "
-                         f"p = {c['p_value']:.2g} ({len(c['seeds'])} seed(s))" for key, c in rows)
-    enough = [(key, c) for key, c in rows if len(c["seeds"]) >= 2]
-    helped = [c["median_ratio"] < 1 and c["p_value"] < SIGNIFICANCE for _, c in enough]
-    if not enough:
-        verdict = f"{NOT_TESTABLE} (one seed so far)"
-    elif all(helped) and len(enough) == len(rows):
-        verdict = REPRODUCED
-    elif not all(helped):
-        verdict = f"{NOT_REPRODUCED} at " + ", ".join(key for (key, _), ok in zip(enough, helped) if not ok)
-    else:
-        verdict = f"{REPRODUCED} where two or more seeds are in; the rest one seed"
-    metric = "tight solver" if all(c["metric"] == "mse_e_tight" for _, c in rows) else "MSE_E"
-    return Claim(claim, evidence, f"paired per-trajectory MSE_E ({metric}) ratio with/without, Wilcoxon signed-rank, p < {SIGNIFICANCE}", verdict)
+    rows = [(key, c) for key, comparisons in paired.items() if key.startswith(systems)
+            if (c := _comparison(comparisons, first, second, ENERGY_METRICS)) is not None]
+    missing = ("the ablation (`mdann reproduce ablation`) has not evaluated both arms yet; results/ablation/ holds one seed "
+               "of a single-scale MDANN, not a paired test")
+    return _judge_paired(claim, rows, f"paired per-trajectory {_metric_name(rows)} ratio with/without, Wilcoxon signed-rank, "
+                         f"p < {SIGNIFICANCE}", missing)
+
+
+BASELINES = tuple(model for model in MODEL_NAMES if model != "mdann")
+
+
+def _baseline_rows(label: str, entry: dict[str, Any]) -> tuple[list[tuple[str, dict[str, Any]]], list[str]]:
+    """MDANN's paired comparisons with each baseline in its ``entry``, by MSE_q and by MSE_E, and the
+    baselines it has none with."""
+    rows, absent = [], []
+    for baseline in BASELINES:
+        found = [(f"{label}against {LABELS[baseline]}, {name}", c) for metrics, name in ((("mse_q",), "MSE_q"), (ENERGY_METRICS, "MSE_E"))
+                 if (c := _comparison(entry.get("paired", []), "mdann", baseline, metrics)) is not None]
+        rows += found
+        if not found:
+            absent.append(LABELS[baseline])
+    return rows, absent
+
+
+def _lead(claim: str, rows: list[tuple[str, dict[str, Any]]], absent: str) -> Claim:
+    """MDANN's lead over the baselines judged by its paired comparisons ``rows``; a verdict in its
+    favour says which comparisons (``absent``, in words) are not in yet."""
+    judged = _judge_paired(claim, rows, f"paired per-trajectory ratio MDANN / baseline over the seeds both have ({_metric_name(rows)}), "
+                           f"Wilcoxon signed-rank, p < {SIGNIFICANCE}", "MDANN and the baselines have no per-trajectory values side by side yet")
+    if absent and judged.verdict.startswith(REPRODUCED):
+        return dataclasses.replace(judged, verdict=f"{judged.verdict}; not yet compared with {absent}")
+    return judged
+
+
+def _outperforms(table_name: str, title: str, results: dict[str, Any]) -> Claim:
+    rows, absent = _baseline_rows("", results.get(table_name, {}).get("mdann", {}))
+    return _lead(f"{title}: MDANN outperforms every baseline, in MSE_q and in MSE_E", rows, ", ".join(absent))
+
+
+def _outperforms_at_every_mass(results: dict[str, Any]) -> Claim:
+    sweep = results.get("stiffness", {})
+    masses = sorted({f"{mass:g}" for mass in STIFFNESS_MASSES} | {mass for by_mass in sweep.values() for mass in by_mass}, key=float)
+    rows, absent = [], []
+    for mass in masses:
+        found, missing = _baseline_rows(f"m2 = {mass}, ", sweep.get("mdann", {}).get(mass, {}))
+        rows += found
+        if missing:
+            absent.append(f"{', '.join(missing)} at m2 = {mass}")
+    return _lead("Figure 7: MDANN outperforms every baseline at every mass, in MSE_q and in MSE_E", rows, "; ".join(absent))
 
 
 def _radial_scaling(results: dict[str, Any]) -> Claim:
@@ -277,13 +340,14 @@ def evaluate_claims(results: dict[str, Any], experiments: list[str]) -> list[Cla
     ``results.json``); a claim whose cells are not all evaluated yet is not testable here."""
     claims: list[Claim] = []
     if "table1" in experiments:
-        claims.append(_ranking("table1", "Table 1 (coupled pendulum)", results))
+        claims += [_ranking("table1", "Table 1 (coupled pendulum)", results), _outperforms("table1", "Table 1 (coupled pendulum)", results)]
         claims += _reported_values("table1", "Table 1", results, paper.TABLE_1, {"mdann": " (the paper's text says 2.590e-3)"})
     if "table2" in experiments:
-        claims.append(_ranking("table2", "Table 2 (double pendulum, m2 = 100)", results))
+        claims += [_ranking("table2", "Table 2 (double pendulum, m2 = 100)", results),
+                   _outperforms("table2", "Table 2 (double pendulum, m2 = 100)", results)]
         claims += _reported_values("table2", "Table 2", results, paper.TABLE_2)
     if "stiffness" in experiments:
-        claims += [_energy_grows(results), _best_at_every_mass(results)]
+        claims += [_energy_grows(results), _best_at_every_mass(results), _outperforms_at_every_mass(results)]
     if "table1" in experiments or "table2" in experiments:
         claims.append(_baselines_overfit(results))
     if "stiffness" in experiments or "ablation" in experiments:

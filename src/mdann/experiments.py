@@ -254,6 +254,84 @@ class AbstractExperiment(abc.ABC):
         return statuses
 
 
+def paired_comparison(first: list[list[float]], second: list[list[float]]) -> dict[str, Any] | None:
+    """Paired per-trajectory errors of two arms, one list per seed evaluated for both (trajectory i of
+    seed s against trajectory i of seed s): the pair count, the median of their ratio first/second, the
+    share of pairs where the first is lower, and the two-sided Wilcoxon signed-rank p-value of the log
+    ratios (an infinite error, a diverged rollout, ranks as worse than any finite one). None without pairs."""
+    import numpy as np
+    from scipy.stats import wilcoxon
+
+    if not first or sum(len(x) for x in first) == 0 or [len(x) for x in first] != [len(x) for x in second]:
+        return None
+    log_ratio = np.clip(_log_ratios(first, second), -1e6, 1e6)  # an infinite error ranks beyond every finite ratio
+    nonzero = log_ratio[log_ratio != 0]
+    p_value = float(wilcoxon(nonzero).pvalue) if nonzero.size >= 2 else 1.0
+    return {"pairs": int(log_ratio.size), "median_ratio": float(10 ** np.median(log_ratio)),
+            "share_lower": float(np.mean(log_ratio < 0)), "p_value": p_value}
+
+
+def _log_ratios(first: list[list[float]], second: list[list[float]]) -> Any:
+    """``log10(first / second)`` of every pair (the seeds' lists concatenated); infinite against
+    infinite (two diverged rollouts) is a tie."""
+    import numpy as np
+
+    a, b = (np.concatenate([np.asarray(x, dtype=float) for x in arms]) for arms in (first, second))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratios = np.log10(np.maximum(a, 1e-300)) - np.log10(np.maximum(b, 1e-300))
+    return np.where(np.isnan(ratios), 0.0, ratios)
+
+
+PAIRED_METRICS = ("mse_e_tight", "mse_e", "mse_q")  # the tight solver's energy error first: it alone resolves MDANN's
+PAIRED_NAMES = {"mse_e_tight": "MSE_E (tight solver)", "mse_e": "MSE_E", "mse_q": "MSE_q"}
+
+
+def _per_seed(layout: Layout, setting: Setting, method: str, key: str) -> dict[int, list[float]]:
+    """Per-trajectory ``key`` of each evaluated seed of ``method`` on ``setting``, by seed."""
+    return {seed: values[key] for seed, run in layout.seed_runs(setting, method) if key in (values := box_values(run))}
+
+
+def paired_rows(layout: Layout, setting: Setting, comparisons: Sequence[tuple[str, str, str]]) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """:func:`paired_comparison` of each ``(first, second, what)`` of ``comparisons`` on ``setting``, for
+    every metric of :data:`PAIRED_METRICS` both have, over the seeds both have evaluated: the rows of
+    ``results.json``, and the pairs themselves (metric -> what -> (first's, second's) per seed)."""
+    rows: list[dict[str, Any]] = []
+    pairs: dict[str, Any] = {}
+    for first, second, what in comparisons:
+        for key in PAIRED_METRICS:
+            a, b = _per_seed(layout, setting, first, key), _per_seed(layout, setting, second, key)
+            common = sorted(set(a) & set(b))
+            result = paired_comparison([a[s] for s in common], [b[s] for s in common])
+            if result is not None:
+                rows.append({"first": first, "second": second, "comparison": what, "metric": key, "seeds": common, **result})
+                pairs.setdefault(key, {})[what] = ([a[s] for s in common], [b[s] for s in common])
+    return rows, pairs
+
+
+def _paired_markdown(rows_by_key: dict[str, list[dict[str, Any]]], column: str) -> list[str]:
+    """The paired comparisons as a markdown table, one row per comparison and metric, ``column`` naming
+    what the keys of ``rows_by_key`` are (a setting, a parameter value)."""
+    lines = [f"| {column} | comparison | error | seeds | pairs | median ratio | first lower in | p |", "|---|---|---|---|---|---|---|---|"]
+    for key, rows in rows_by_key.items():
+        lines += [f"| {key} | {row['comparison']} | {PAIRED_NAMES[row['metric']]} | {len(row['seeds'])} | {row['pairs']} | "
+                  f"{row['median_ratio']:.3g} | {100 * row['share_lower']:.0f} % | {row['p_value']:.2g} |" for row in rows]
+    return lines
+
+
+PAIRED_NOTE = ("Paired comparisons (trajectory i of seed s of one method against the same trajectory and seed of the other; "
+               "ratio = first / second, so below 1 favours the first; p: two-sided Wilcoxon signed-rank test of the log ratios):")
+BASELINE_COMPARISONS = tuple(("mdann", model, f"MDANN against {LABELS[model]}") for model in MODEL_ORDER if model != "mdann")
+
+
+def _against_baselines(layout: Layout, setting: Setting, table: dict[str, Any]) -> None:
+    """Add to MDANN's entry of ``table`` (method -> entry on ``setting``) its paired comparisons with
+    each baseline evaluated beside it (``paired``), where both have per-trajectory values."""
+    if "mdann" in table:
+        rows, _ = paired_rows(layout, setting, BASELINE_COMPARISONS)
+        if rows:
+            table["mdann"]["paired"] = rows
+
+
 @dataclasses.dataclass(frozen=True)
 class MethodTable(AbstractExperiment):
     """Every method on one setting, beside the paper's reported values (``reported``: method ->
@@ -276,6 +354,7 @@ class MethodTable(AbstractExperiment):
             if reported:
                 entry["paper"] = reported
             table[model] = entry
+        _against_baselines(layout, self.setting, table)
         return table, None
 
     def floor(self, layout):
@@ -369,6 +448,8 @@ class MethodTable(AbstractExperiment):
             if not several:
                 lines.append("| — | no method has two or more seeds evaluated yet | | | | |")
             lines.append("")
+        if table.get("mdann", {}).get("paired"):
+            lines += [PAIRED_NOTE, "", *_paired_markdown({self.setting.key: table["mdann"]["paired"]}, "setting"), ""]
         lines += [f"![{file}](figures/{file})" for file in files]
         return lines + [""]
 
@@ -439,6 +520,8 @@ class ParameterSweep(AbstractExperiment):
         for setting in self.settings:
             if boxes and floor_entry(layout, setting) is not None:
                 boxes.setdefault(FLOOR, {})[self._parameter(setting)] = box_values(layout.floor(setting))
+            _against_baselines(layout, setting, {model: by_value[self._key(setting)] for model, by_value in table.items()
+                                                 if self._key(setting) in by_value})
         return table, boxes
 
     def floor(self, layout):
@@ -488,6 +571,9 @@ class ParameterSweep(AbstractExperiment):
                 cells.append(_value(floor.get(f"{value:g}", {}).get(name, {}).get("mse_e")))
                 lines.append(f"| {value:g} | " + " | ".join(cells) + " |")
             lines.append("")
+        paired = {key: entry["paired"] for key, entry in table.get("mdann", {}).items() if entry.get("paired")}
+        if paired:
+            lines += [PAIRED_NOTE, "", *_paired_markdown(paired, self.parameter), ""]
         missing = [f"- {LABELS[m]}, {self.parameter} = {pending_summary(waiting[m])}" for m in MODEL_ORDER if m in waiting]
         if missing:
             lines += ["Not yet in these tables:", "", *missing, ""]
@@ -626,34 +712,6 @@ ABLATION_COMPARISONS = (  # (better-by-hypothesis arm, the other, what differs)
 )
 
 
-def paired_comparison(first: list[list[float]], second: list[list[float]]) -> dict[str, Any] | None:
-    """Paired per-trajectory errors of two arms, one list per seed evaluated for both (trajectory i of
-    seed s against trajectory i of seed s): the pair count, the median of their ratio first/second, the
-    share of pairs where the first is lower, and the two-sided Wilcoxon signed-rank p-value of the log
-    ratios (an infinite error, a diverged rollout, ranks as worse than any finite one). None without pairs."""
-    import numpy as np
-    from scipy.stats import wilcoxon
-
-    if not first or sum(len(x) for x in first) == 0 or [len(x) for x in first] != [len(x) for x in second]:
-        return None
-    log_ratio = np.clip(_log_ratios(first, second), -1e6, 1e6)  # an infinite error ranks beyond every finite ratio
-    nonzero = log_ratio[log_ratio != 0]
-    p_value = float(wilcoxon(nonzero).pvalue) if nonzero.size >= 2 else 1.0
-    return {"pairs": int(log_ratio.size), "median_ratio": float(10 ** np.median(log_ratio)),
-            "share_lower": float(np.mean(log_ratio < 0)), "p_value": p_value}
-
-
-def _log_ratios(first: list[list[float]], second: list[list[float]]) -> Any:
-    """``log10(first / second)`` of every pair (the seeds' lists concatenated); infinite against
-    infinite (two diverged rollouts) is a tie."""
-    import numpy as np
-
-    a, b = (np.concatenate([np.asarray(x, dtype=float) for x in arms]) for arms in (first, second))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratios = np.log10(np.maximum(a, 1e-300)) - np.log10(np.maximum(b, 1e-300))
-    return np.where(np.isnan(ratios), 0.0, ratios)
-
-
 @dataclasses.dataclass(frozen=True)
 class AblationGrid(AbstractExperiment):
     """MDANN's two ingredients taken apart: its potential {modular (per-body + pairwise), global} ×
@@ -671,9 +729,6 @@ class AblationGrid(AbstractExperiment):
     def settings(self) -> tuple[Setting, ...]:
         return self.settings_
 
-    def _per_seed(self, layout: Layout, setting: Setting, method: str, key: str) -> dict[int, list[float]]:
-        return {seed: values[key] for seed, run in layout.seed_runs(setting, method) if key in (values := box_values(run))}
-
     def collect(self, layout, carried):
         cells: dict[str, Any] = {}
         paired: dict[str, Any] = {}
@@ -683,18 +738,9 @@ class AblationGrid(AbstractExperiment):
                 entry = run_entry(layout, setting, method)
                 if entry is not None:
                     cells.setdefault(method, {})[setting.key] = entry
-            rows = []
-            for first, second, what in ABLATION_COMPARISONS:
-                for key in ("mse_e_tight", "mse_e", "mse_q"):
-                    a, b = self._per_seed(layout, setting, first, key), self._per_seed(layout, setting, second, key)
-                    common = sorted(set(a) & set(b))
-                    result = paired_comparison([a[s] for s in common], [b[s] for s in common])
-                    if result is not None:
-                        rows.append({"first": first, "second": second, "comparison": what, "metric": key, "seeds": common, **result})
-                        pairs.setdefault(setting.key, {}).setdefault(key, {})[what] = (
-                            [a[s] for s in common], [b[s] for s in common])
+            rows, pairs_here = paired_rows(layout, setting, ABLATION_COMPARISONS)
             if rows:
-                paired[setting.key] = rows
+                paired[setting.key], pairs[setting.key] = rows, pairs_here
         return {"cells": cells, "paired": paired}, pairs
 
     def floor(self, layout):
@@ -737,14 +783,7 @@ class AblationGrid(AbstractExperiment):
                 energy = entry.get("tight", {}).get("mse_e") or entry.get("mse_e")
                 values.append(f"MSE_E {_value(energy)}; MSE_q {_value(entry.get('mse_q'))}")
             lines.append(f"| {setting.key} | " + " | ".join(values) + " |")
-        lines += ["", "Paired comparisons (trajectory i of seed s in one arm against the same in the other; ratio = first / "
-                  "second, so below 1 favours the first; p: two-sided Wilcoxon signed-rank test of the log ratios):", "",
-                  "| setting | comparison | error | seeds | pairs | median ratio | first lower in | p |", "|---|---|---|---|---|---|---|---|"]
-        names = {"mse_e_tight": "MSE_E (tight solver)", "mse_e": "MSE_E", "mse_q": "MSE_q"}
-        for key, rows in table.get("paired", {}).items():
-            for row in rows:
-                lines.append(f"| {key} | {row['comparison']} | {names[row['metric']]} | {len(row['seeds'])} | {row['pairs']} | "
-                             f"{row['median_ratio']:.3g} | {100 * row['share_lower']:.0f} % | {row['p_value']:.2g} |")
+        lines += ["", PAIRED_NOTE, "", *_paired_markdown(table.get("paired", {}), "setting")]
         if not table.get("paired"):
             lines.append("| — | no pair of arms evaluated yet | | | | | | |")
         lines += [""] + [f"![{file}](figures/{file})" for file in files]
