@@ -346,6 +346,27 @@ def test_datasets_go_first_but_not_to_a_second_worker_of_their_kind():
     assert all(isinstance(queue.take(1), PrepareTask) for _ in range(3))
 
 
+def test_the_experiments_named_first_are_completed_first_whatever_their_cost():
+    """Table 1's trainings (rank 0) all go before the sweep's, the longer MDANN runs on the double
+    pendulum included; within a rank the longest goes first. The ranks come from the order named."""
+    from mdann.reproduce import _rank_of
+
+    chosen = preset("paper")
+    names = ["table1", "stiffness", "ablation"]
+    table1 = EXPERIMENTS["table1"].settings[0]
+    tasks = [TrainingTask(table1, model, "", "", chosen.steps, chosen.batch, 0, RK4(1), rank=_rank_of(table1, model, names))
+             for model in MODEL_ORDER]
+    tasks += [dataclasses.replace(task, rank=_rank_of(task.setting, task.model, names)) for task in _sweep_tasks("paper")]
+    assert {task.rank for task in tasks} == {0, 1}
+    queue = TaskQueue(tasks, slots=2)
+    handed = [queue.take(slot) for _ in range(len(tasks) // 2) for slot in (0, 1)]
+    assert [task.setting for task in handed[:4]] == [table1] * 4
+    assert handed[0].model == "mdann" and handed[4].model == "mdann"  # the longest of each rank first
+    m2_100 = EXPERIMENTS["table2"].settings[0]
+    assert _rank_of(m2_100, "mdann", names) == 1 and _rank_of(m2_100, "mdann-single-scale", names) == 2
+    assert _rank_of(m2_100, "mdann", ["ablation", "table2"]) == 0
+
+
 def test_long_trainings_run_side_by_side():
     queue = TaskQueue(_sweep_tasks("paper"), slots=2)
     first, second = queue.take(0), queue.take(1)
@@ -519,6 +540,7 @@ def test_the_scheduler_runs_tasks_it_knows_nothing_about_on_any_executor():
         estimated_seconds: float = 1.0
         program_kind: str = "job"
         awaited: bool = False
+        rank: int = 0
 
         @property
         def work(self):

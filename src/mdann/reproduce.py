@@ -79,6 +79,7 @@ class TrainingTask:
     batch: int
     seed: int  # the training's seed: a reproduction with --seeds K trains seeds 0 … K−1 as separate tasks
     integrator: Integrator
+    rank: int = 0  # the first experiment named that reports it, counted from 0: an earlier one's cells complete first
     evaluations: tuple[str, ...] = ("spec",)  # names of metrics.EVALUATIONS
     floor: tuple[tuple[str, Any], ...] = ()  # the integrator's floor (its items), measured when the dataset was prepared
     recorded_run: str | None = None  # the run's path in its metrics when the task was moved (see `moved`)
@@ -130,6 +131,7 @@ class PrepareTask:
     preset: Preset
     directory: str
     batch: int
+    rank: int = 0  # its first training's (see TrainingTask.rank), before which it goes by its cost
 
     @property
     def label(self) -> str:
@@ -284,6 +286,7 @@ class MastTask:
     control_steps: tuple[int, int]
     path: str  # the deployment summary (JSON)
     figures: str  # the directory of the report's figures
+    rank: int = 0  # the first experiment named that deploys the mast (see TrainingTask.rank)
 
     @property
     def label(self) -> str:
@@ -481,11 +484,18 @@ def _run_tasks(
     return prepared, failures
 
 
-def _mast_tasks(chosen: Preset, out: Path) -> list[MastTask]:
+def _mast_tasks(chosen: Preset, out: Path, rank: int) -> list[MastTask]:
     return [
-        MastTask(n, control, chosen.control_steps, str(Layout(out).mast(n, control)), str(Layout(out).figures))
+        MastTask(n, control, chosen.control_steps, str(Layout(out).mast(n, control)), str(Layout(out).figures), rank)
         for control, n in MastDeployment.deployments(chosen)
     ]
+
+
+def _rank_of(setting: Setting, method: str, names: list[str]) -> int:
+    """The index in ``names`` of the first experiment that reports ``method`` on ``setting``: the
+    experiments named first are completed first, so that each table is whole as early as it can be."""
+    return next(index for index, name in enumerate(names)
+                if setting in EXPERIMENTS[name].settings and method in EXPERIMENTS[name].reported_methods())
 
 
 def carried_models(carried: dict[str, Any], out: Path, setting: Setting, models: Sequence[str]) -> list[str]:
@@ -553,6 +563,7 @@ def _run_sitting(
                     integrator=Integrator.from_json(record["integrator"]),
                     evaluations=chosen.evaluations,
                     floor=tuple(record["floor"].items()),
+                    rank=_rank_of(setting, model, names),
                 )
                 for model in trained_models[setting]
                 if model not in kept[setting]
@@ -560,12 +571,14 @@ def _run_sitting(
             ]
 
         say(f"preparing {len(settings)} dataset(s) in {out / 'data'}")
-        prepares = [PrepareTask(s, chosen, str(Layout(out).data(s)), chosen.batch) for s in settings]
+        prepares = [PrepareTask(s, chosen, str(Layout(out).data(s)), chosen.batch,
+                                min((_rank_of(s, model, names) for model in trained_models[s]), default=0)) for s in settings]
         trained = sum(len(trained_models[s]) - len(kept[s]) for s in settings) * seeds
         if trained:
             each_seed = f" ({seeds} seeds each)" if seeds > 1 else ""
             say(f"training and evaluating {trained} model(s){each_seed} with {described}, each once its dataset is ready")
-        masts = _mast_tasks(chosen, out) if any(EXPERIMENTS[name].deploys_mast for name in names) else []
+        deploying = [index for index, name in enumerate(names) if EXPERIMENTS[name].deploys_mast]
+        masts = _mast_tasks(chosen, out, deploying[0]) if deploying else []
         if masts:
             say(f"deploying the scissor mast: {', '.join(task.label for task in masts)}")
         return (*_run_tasks(executor, [*prepares, *masts], trainings_of, slots, say, show_bar), slots)

@@ -1,8 +1,8 @@
 """Independent tasks on a pool of workers, without knowing what the tasks are.
 
 A task is any object with the few attributes of :class:`Task` (its function and picklable
-arguments, a label, an estimated cost, the kind of compiled programs it builds, and whether other
-tasks wait for it). :func:`run_tasks` hands tasks, one per worker slot at a time, to any
+arguments, a label, a rank and an estimated cost, the kind of compiled programs it builds, and
+whether other tasks wait for it). :func:`run_tasks` hands tasks, one per worker slot at a time, to any
 ``concurrent.futures.Executor``-like backend (anything with ``submit(function, *arguments)``
 returning a future), or to one with ``submit_task(task)`` that reads more of the task (its
 resources, the files it reads); a finished task may add new ones (a dataset adds its trainings).
@@ -37,6 +37,9 @@ class Task(Protocol):
     def estimated_seconds(self) -> float: ...  # its cost, to run the longest first
 
     @property
+    def rank(self) -> int: ...  # tasks of a lower rank go first, whatever their cost (a result wanted sooner)
+
+    @property
     def program_kind(self) -> Hashable: ...  # tasks of one kind share traced programs in a worker
 
     @property
@@ -63,7 +66,7 @@ def rebased(path: str, old_root: str, new_root: str) -> str:
 
 class TaskQueue:
     """The tasks not yet started, handed out one at a time to numbered worker slots: a free slot
-    takes the longest remaining task (longest processing time first), counting
+    takes the longest remaining task of the lowest rank (longest processing time first), counting
     :data:`TRACE_SECONDS` against a kind that another slot has already traced and this one has not,
     and leaving an awaited task of such a kind to that slot while it has anything else. Short tasks
     of one kind thus stay on one worker; long ones still run side by side."""
@@ -74,7 +77,7 @@ class TaskQueue:
         self.add(tasks)
 
     def add(self, tasks: Iterable[Task]) -> None:
-        self.remaining = sorted([*self.remaining, *tasks], key=lambda task: -task.estimated_seconds)
+        self.remaining = sorted([*self.remaining, *tasks], key=lambda task: (task.rank, -task.estimated_seconds))
 
     def take(self, slot: int) -> Task | None:
         """The next task for ``slot`` (None when all have been handed out)."""
@@ -88,7 +91,8 @@ class TaskQueue:
                 return task.estimated_seconds
             return 0.0 if task.awaited else task.estimated_seconds - TRACE_SECONDS
 
-        task = max(self.remaining, key=priority)  # the first of equals: the list is longest first
+        first_rank = self.remaining[0].rank
+        task = max((t for t in self.remaining if t.rank == first_rank), key=priority)  # the first of equals: longest first
         self.remaining.remove(task)
         own.add(task.program_kind)
         return task
