@@ -502,3 +502,28 @@ def test_a_held_lock_records_its_host_and_pid_and_keeps_its_heartbeat(tmp_path):
             with _io.DirectoryLock(tmp_path):
                 pass
     assert not path.exists()
+
+
+def test_a_lock_whose_holder_was_killed_but_not_yet_collected_is_taken_over(tmp_path):
+    """A holder killed with SIGKILL is a zombie until its parent waits for it (a Ray worker, killed,
+    and its task retried at once); its lock holds nothing and the next process takes it."""
+    import signal
+    import socket
+    import subprocess
+
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        (tmp_path / _io.LOCK_FILE).write_text(json.dumps({"host": socket.gethostname(), "pid": child.pid}))
+        with pytest.raises(MdannError, match=rf"in use by another mdann process \(pid {child.pid}\)"):
+            with _io.DirectoryLock(tmp_path):
+                pass
+        os.kill(child.pid, signal.SIGKILL)
+        deadline = time.time() + 10
+        while Path(f"/proc/{child.pid}/stat").read_text().rpartition(")")[2].split()[0] != "Z" and time.time() < deadline:
+            time.sleep(0.01)
+        os.kill(child.pid, 0)  # not collected yet: the pid still answers
+        with _io.DirectoryLock(tmp_path):
+            assert json.loads((tmp_path / _io.LOCK_FILE).read_text())["pid"] == os.getpid()
+    finally:
+        child.kill()
+        child.wait()

@@ -190,10 +190,22 @@ class DirectoryLock:
 
 
 def _process_alive(pid: int) -> bool:
+    """Whether process ``pid`` of this host still runs: one that has exited but whose parent has not
+    collected it yet (a zombie, as a killed Ray worker is for a moment) holds nothing."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:
         return True
-    return True
+    return not _exited(pid)
+
+
+def _exited(pid: int) -> bool:
+    """Whether ``pid`` is a zombie, by its state in ``/proc/PID/stat`` (Linux; False where there is none)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    fields = stat.rpartition(")")[2].split()  # the command name, in brackets, may hold spaces
+    return bool(fields) and fields[0] == "Z"
