@@ -79,7 +79,7 @@ class TrainingTask:
     batch: int
     seed: int  # the training's seed: a reproduction with --seeds K trains seeds 0 … K−1 as separate tasks
     integrator: Integrator
-    rank: int = 0  # the first experiment named that reports it, counted from 0: an earlier one's cells complete first
+    rank: int = 0  # the first experiment named that reports it, counted from 0: an earlier one's trainings start first
     evaluations: tuple[str, ...] = ("spec",)  # names of metrics.EVALUATIONS
     floor: tuple[tuple[str, Any], ...] = ()  # the integrator's floor (its items), measured when the dataset was prepared
     recorded_run: str | None = None  # the run's path in its metrics when the task was moved (see `moved`)
