@@ -173,4 +173,4 @@ def test_mdann_is_compared_with_each_baseline_by_paired_differences_in_the_table
     rows = {(r["second"], r["metric"]): r for r in results["stiffness"]["mdann"]["100"]["paired"]}
     assert rows["clnn", "mse_e"]["median_ratio"] == pytest.approx(1.0) and rows["node", "mse_q"]["median_ratio"] == pytest.approx(0.01)
     assert verdict("stiffness", "Figure 7: MDANN outperforms") == (
-        f"{NOT_REPRODUCED} at m2 = 100, against CLNN, MSE_q, m2 = 100, against CLNN, MSE_E")
+        f"{NOT_REPRODUCED} (m2 = 100, against CLNN, MSE_q; m2 = 100, against CLNN, MSE_E)")

@@ -125,9 +125,9 @@ def test_mdanns_lead_is_judged_by_its_paired_comparison_with_each_baseline():
         return _by_claim(evaluate_claims({"table1": table}, ["table1"]), "Table 1 (coupled pendulum): MDANN outperforms").verdict
 
     table["mdann"]["paired"].append(_paired("mdann", "clnn", "mse_e_tight", 1.3, 1e-3))  # the tight solver's energy error rules
-    assert verdict() == f"{NOT_REPRODUCED} at against CLNN, MSE_E"
+    assert verdict() == f"{NOT_REPRODUCED} (against CLNN, MSE_E)"
     table["mdann"]["paired"][-1] = _paired("mdann", "clnn", "mse_e_tight", 0.9, 0.2)  # lower, but not significantly
-    assert verdict() == f"{NOT_REPRODUCED} at against CLNN, MSE_E"
+    assert verdict() == f"{NOT_REPRODUCED} (against CLNN, MSE_E)"
     table["mdann"]["paired"] = [row for row in table["mdann"]["paired"] if row["second"] != "node"]
     table["mdann"]["paired"][-1] = _paired("mdann", "clnn", "mse_e_tight", 0.9, 0.01)
     assert verdict() == f"{REPRODUCED}; not yet compared with NODE"
@@ -153,8 +153,8 @@ def test_an_ingredient_is_judged_by_the_ablations_paired_comparison():
         return _by_claim(evaluate_claims(r, ["ablation"]), "Radial scaling").verdict
 
     assert verdict(results(0.7, 1e-4, 0.8, 1e-3)) == REPRODUCED
-    assert verdict(results(0.7, 1e-4, 0.95, 0.3)) == f"{NOT_REPRODUCED} at double-pendulum-m2=400"
-    assert verdict(results(1.2, 1e-4, 0.8, 1e-3)) == f"{NOT_REPRODUCED} at double-pendulum-m2=100"  # significant, the wrong way
+    assert verdict(results(0.7, 1e-4, 0.95, 0.3)) == f"{NOT_REPRODUCED} (double-pendulum-m2=400)"
+    assert verdict(results(1.2, 1e-4, 0.8, 1e-3)) == f"{NOT_REPRODUCED} (double-pendulum-m2=100)"  # significant, the wrong way
     assert verdict(results(0.7, 1e-4, 0.8, 1e-3, seeds=1)) == f"{NOT_TESTABLE} (one seed so far)"
     assert verdict({}) == NOT_TESTABLE
     assert _by_claim(evaluate_claims({}, ["ablation"]), "MDANN's modular potential").verdict == NOT_TESTABLE

@@ -231,7 +231,7 @@ def _judge_paired(claim: str, rows: list[tuple[str, dict[str, Any]]], statistic:
     if not enough:
         verdict = f"{NOT_TESTABLE} (one seed so far)"
     elif not all(helped):
-        verdict = f"{NOT_REPRODUCED} at " + ", ".join(label for (label, _), ok in zip(enough, helped) if not ok)
+        verdict = f"{NOT_REPRODUCED} (" + "; ".join(label for (label, _), ok in zip(enough, helped) if not ok) + ")"
     elif len(enough) == len(rows):
         verdict = REPRODUCED
     else:
