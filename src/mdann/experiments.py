@@ -764,7 +764,7 @@ class AblationGrid(AbstractExperiment):
         if not panels:
             return []
         path = layout.figures / f"{self.name}_paired.png"
-        figures.paired_ratio_figure(panels, path, title=self.title, metric="MSE_E (tight solver)" if metric == "mse_e_tight" else "MSE_E")
+        figures.paired_ratio_figure(panels, path, title=self.title, metric=PAIRED_NAMES[metric])
         return [path.name]
 
     def markdown(self, table, files, seeds, waiting, floor, carried_source):
@@ -791,10 +791,9 @@ class AblationGrid(AbstractExperiment):
 
     def console(self, results):
         lines = [f"{'setting':<24}{'comparison':<52}{'error':<22}{'ratio':>8}{'p':>10}"]
-        names = {"mse_e_tight": "MSE_E (tight)", "mse_e": "MSE_E", "mse_q": "MSE_q"}
         for key, rows in results.get(self.name, {}).get("paired", {}).items():
             for row in rows:
-                lines.append(f"{key:<24}{row['comparison']:<52}{names[row['metric']]:<22}{row['median_ratio']:>8.3g}{row['p_value']:>10.2g}")
+                lines.append(f"{key:<24}{row['comparison']:<52}{PAIRED_NAMES[row['metric']]:<22}{row['median_ratio']:>8.3g}{row['p_value']:>10.2g}")
         return lines
 
 
