@@ -158,3 +158,19 @@ def test_an_ingredient_is_judged_by_the_ablations_paired_comparison():
     assert verdict(results(0.7, 1e-4, 0.8, 1e-3, seeds=1)) == f"{NOT_TESTABLE} (one seed so far)"
     assert verdict({}) == NOT_TESTABLE
     assert _by_claim(evaluate_claims({}, ["ablation"]), "MDANN's modular potential").verdict == NOT_TESTABLE
+
+
+def test_the_sweeps_claims_name_each_distinct_reading_of_its_cells_once():
+    def cell(mse_e: float, tight: bool, seeds: int) -> dict:
+        entry = {"mse_e": {"mean": mse_e}, "mse_q": {"mean": 1.0}}
+        if tight:
+            entry["tight"] = {"mse_e": {"mean": mse_e}}
+        if seeds > 1:
+            entry |= {"mse_e_across_seeds": {"mean": mse_e}, "seeds": list(range(seeds))}
+        return entry
+
+    sweep = {model: {"100": cell(scale, True, 3), "200": cell(2 * scale, False, 1)}
+             for model, scale in (("node", 10.0), ("mechanics-nn", 10.0), ("clnn", 5.0), ("mdann", 1.0))}
+    row = _by_claim(evaluate_claims({"stiffness": sweep}, ["stiffness"]), "Figure 7: MDANN has the lowest energy error")
+    assert row.verdict == REPRODUCED
+    assert row.statistic == "means over test trajectories; cells read as: one seed; tight solver, lowest seed"

@@ -153,6 +153,11 @@ def _sweep_values(results: dict[str, Any], model: str) -> tuple[list[float], lis
     return masses, [value for value, _ in readings], {reading for _, reading in readings}
 
 
+def _readings_statistic(readings: list[str]) -> str:
+    """How the sweep's cells were read, each distinct reading once (cells can differ in seeds and solver)."""
+    return "means over test trajectories; cells read as: " + "; ".join(readings)
+
+
 def _energy_grows(results: dict[str, Any]) -> Claim:
     claim = "Figure 7: the energy error grows with m2 (100 to 400 kg)"
     sweeps = {model: _sweep_values(results, model) for model in MODEL_NAMES}
@@ -165,7 +170,7 @@ def _energy_grows(results: dict[str, Any]) -> Claim:
     readings = sorted(set.union(*(readings for _, _, readings in complete.values())))
     verdict = REPRODUCED if all(grows.values()) else f"{NOT_REPRODUCED} for {', '.join(LABELS[m] for m in MODEL_NAMES if not grows[m])}"
     return Claim(claim, f"MSE_E at m2 = {', '.join(f'{m:g}' for m in complete['mdann'][0])}: {evidence}",
-                 "means over test trajectories; " + ", ".join(readings), verdict)
+                 _readings_statistic(readings), verdict)
 
 
 def _best_at_every_mass(results: dict[str, Any]) -> Claim:
@@ -181,7 +186,7 @@ def _best_at_every_mass(results: dict[str, Any]) -> Claim:
             lost.append(f"m2 = {mass:g}: {LABELS[best]} {_format(sweeps[best][1][index])} against MDANN {_format(sweeps['mdann'][1][index])}")
     readings = sorted(set.union(*(readings for _, _, readings in sweeps.values())))
     evidence = "MDANN lowest at every mass" if not lost else "; ".join(lost)
-    return Claim(claim, evidence, "means over test trajectories; " + ", ".join(readings), REPRODUCED if not lost else NOT_REPRODUCED)
+    return Claim(claim, evidence, _readings_statistic(readings), REPRODUCED if not lost else NOT_REPRODUCED)
 
 
 def _baselines_overfit(results: dict[str, Any]) -> Claim:
