@@ -20,6 +20,7 @@ Importable without JAX; reads only the ``results.json`` contents that :mod:`mdan
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterable
 from typing import Any
 
 from mdann import paper
@@ -153,9 +154,10 @@ def _sweep_values(results: dict[str, Any], model: str) -> tuple[list[float], lis
     return masses, [value for value, _ in readings], {reading for _, reading in readings}
 
 
-def _readings_statistic(readings: list[str]) -> str:
-    """How the sweep's cells were read, each distinct reading once (cells can differ in seeds and solver)."""
-    return "means over test trajectories; cells read as: " + "; ".join(readings)
+def _readings_statistic(sweeps: Iterable[tuple[list[float], list[float], set[str]]]) -> str:
+    """How the cells of ``sweeps`` (of `_sweep_values`) were read, each distinct reading once (cells can
+    differ in seeds and solver)."""
+    return "means over test trajectories; cells read as: " + "; ".join(sorted(set().union(*(readings for _, _, readings in sweeps))))
 
 
 def _energy_grows(results: dict[str, Any]) -> Claim:
@@ -167,10 +169,9 @@ def _energy_grows(results: dict[str, Any]) -> Claim:
     grows = {m: all(b > a for a, b in zip(values, values[1:])) for m, (_, values, _) in complete.items()}
     evidence = "; ".join(f"{LABELS[m]} " + ", ".join(_format(v) for v in complete[m][1]) + ("" if grows[m] else " (does not grow)")
                          for m in MODEL_NAMES)
-    readings = sorted(set.union(*(readings for _, _, readings in complete.values())))
     verdict = REPRODUCED if all(grows.values()) else f"{NOT_REPRODUCED} for {', '.join(LABELS[m] for m in MODEL_NAMES if not grows[m])}"
     return Claim(claim, f"MSE_E at m2 = {', '.join(f'{m:g}' for m in complete['mdann'][0])}: {evidence}",
-                 _readings_statistic(readings), verdict)
+                 _readings_statistic(complete.values()), verdict)
 
 
 def _best_at_every_mass(results: dict[str, Any]) -> Claim:
@@ -184,9 +185,8 @@ def _best_at_every_mass(results: dict[str, Any]) -> Claim:
         best = min(MODEL_NAMES, key=lambda m: sweeps[m][1][index] if len(sweeps[m][1]) > index else float("inf"))
         if best != "mdann":
             lost.append(f"m2 = {mass:g}: {LABELS[best]} {_format(sweeps[best][1][index])} against MDANN {_format(sweeps['mdann'][1][index])}")
-    readings = sorted(set.union(*(readings for _, _, readings in sweeps.values())))
     evidence = "MDANN lowest at every mass" if not lost else "; ".join(lost)
-    return Claim(claim, evidence, _readings_statistic(readings), REPRODUCED if not lost else NOT_REPRODUCED)
+    return Claim(claim, evidence, _readings_statistic(sweeps.values()), REPRODUCED if not lost else NOT_REPRODUCED)
 
 
 def _baselines_overfit(results: dict[str, Any]) -> Claim:
