@@ -184,10 +184,77 @@ def test_a_sidecar_without_its_arrays_is_generated_again_bit_for_bit(tmp_path):
     assert {name: (tmp_path / "d" / name).read_bytes() for name in arrays} == arrays
     assert (tmp_path / "d" / "dataset.json").read_bytes() == sidecar
 
-    record = json.loads(sidecar)  # a sidecar recorded on a machine whose ground truth differs in the last bit
+
+
+def _record_from_another_machine(directory, change):
+    """Rewrite the sidecar in ``directory`` as if another machine had recorded it (its test arrays
+    hash differently; ``change`` edits the record further) and remove the arrays."""
+    record = json.loads((directory / "dataset.json").read_text())
     record["splits"]["test"]["sha256"] = "0" * 64
-    (tmp_path / "d" / "dataset.json").write_text(json.dumps(record))
-    for name in arrays:
-        (tmp_path / "d" / name).unlink()
-    with pytest.raises(mdann.DatasetError, match="test arrays generated again in .* differ from the SHA-256"):
+    change(record)
+    (directory / "dataset.json").write_text(json.dumps(record))
+    for name in ("train.npz", "test.npz"):
+        (directory / name).unlink()
+    return record
+
+
+def test_arrays_generated_again_on_another_machine_keep_the_recorded_fingerprint_within_the_tolerance(tmp_path):
+    """A processor whose floating point differs in the last bits gives other hashes: arrays whose end
+    states agree within REGENERATION_TOLERANCE are the recorded dataset (same fingerprint, so its
+    runs and checkpoints stay valid), and the sidecar notes their own hashes and deviation."""
+    from mdann.data import REGENERATION_TOLERANCE, ensure_dataset, load_dataset
+
+    system, config = DoublePendulum(m1=1.0, m2=100.0), DatasetConfig(n_train=2, n_test=2, t_train=0.1, t_test=0.2, dt=0.01)
+    original, _ = ensure_dataset(system, config, tmp_path / "d")
+    test_hash = original.metadata["splits"]["test"]["sha256"]
+
+    def rounding(record):  # the other machine's end states differ in the 12th digit
+        record["splits"]["test"]["end_states"]["q"][1][0][0] *= 1 + 1e-12
+
+    record = _record_from_another_machine(tmp_path / "d", rounding)
+    dataset, reused = ensure_dataset(system, config, tmp_path / "d")
+    assert not reused
+    regenerated = dataset.metadata["splits"]["test"]["regenerated"]
+    assert regenerated["sha256"] == test_hash and regenerated["compared"] == "end states"
+    assert 0 < regenerated["deviation"] < 1e-11
+    assert "regenerated" not in dataset.metadata["splits"]["train"]  # the same bits: nothing to note
+    assert dataset.metadata["splits"]["test"]["sha256"] == "0" * 64  # the record is kept, so is its fingerprint
+    assert dataset.fingerprint != original.fingerprint and load_dataset(tmp_path / "d").fingerprint == dataset.fingerprint
+    assert np.array_equal(dataset.test.q, original.test.q)
+
+    def beyond(record):
+        record["splits"]["test"]["end_states"]["v"][0][1][1] += 100 * REGENERATION_TOLERANCE
+
+    (tmp_path / "d" / "dataset.json").write_text(json.dumps(record))  # start again from the other machine's record
+    record = _record_from_another_machine(tmp_path / "d", beyond)
+    refused = (tmp_path / "d" / "dataset.json").read_bytes()
+    with pytest.raises(mdann.DatasetError, match=r"test arrays generated again in .* differ from those its sidecar recorded by 2\.\d+e-05 \(compared: end states"):
+        ensure_dataset(system, config, tmp_path / "d")
+    assert (tmp_path / "d" / "dataset.json").read_bytes() == refused  # kept as recorded
+    assert not (tmp_path / "d" / "test.npz").exists()
+
+
+def test_a_sidecar_without_end_states_is_compared_by_its_summary(tmp_path):
+    """Sidecars written before end states were recorded are compared by their summary: the largest
+    speed (relative) and the energy drift and residual maxima (absolute)."""
+    from mdann.data import ensure_dataset
+
+    system, config = DoublePendulum(m1=1.0, m2=100.0), DatasetConfig(n_train=2, n_test=1, t_train=0.1, t_test=0.2, dt=0.01)
+    ensure_dataset(system, config, tmp_path / "d")
+
+    def legacy(record):
+        for split in record["splits"].values():
+            split.pop("end_states", None)
+
+    _record_from_another_machine(tmp_path / "d", legacy)
+    dataset, _ = ensure_dataset(system, config, tmp_path / "d")
+    assert dataset.metadata["splits"]["test"]["regenerated"]["compared"].startswith("summary")
+    assert dataset.metadata["splits"]["test"]["regenerated"]["deviation"] == 0.0
+
+    def faster(record):
+        legacy(record)
+        record["summary"]["test"]["max_speed"] *= 1.001
+
+    _record_from_another_machine(tmp_path / "d", faster)
+    with pytest.raises(mdann.DatasetError, match=r"differ from those its sidecar recorded by 0\.000999 \(compared: summary"):
         ensure_dataset(system, config, tmp_path / "d")

@@ -142,7 +142,10 @@ class Dataset:
 
     @property
     def fingerprint(self) -> str:
-        """SHA-256 over the split files' hashes: identifies the exact arrays (for checkpoints)."""
+        """SHA-256 over the recorded split files' hashes: identifies the dataset (for checkpoints and
+        scores). Arrays generated again on a machine whose floating point differs keep the recorded
+        fingerprint once they agree within :data:`REGENERATION_TOLERANCE`; their own hashes sit
+        under each split's ``regenerated`` entry."""
         hashes = "".join(self.metadata["splits"][split]["sha256"] for split in SPLITS)
         return hashlib.sha256(hashes.encode()).hexdigest()
 
@@ -348,6 +351,7 @@ def save_dataset(dataset: Dataset, directory: str | Path) -> Path:
             "bodies": int(trajectories.q.shape[2]),
             "dim": int(trajectories.q.shape[3]),
             "constraints": int(trajectories.position_residual.shape[-1]),
+            "end_states": _end_states(trajectories),
         }
     _io.atomic_write_json(root / "dataset.json", metadata)
     return root
@@ -381,7 +385,7 @@ def _load_split(root: Path, split: str, entry: dict[str, Any], config: DatasetCo
     path = root / entry["file"]
     if not path.is_file():
         raise DatasetError(f"{path} is missing")
-    if _io.sha256_file(path) != entry["sha256"]:
+    if _io.sha256_file(path) != entry.get("regenerated", entry)["sha256"]:
         raise DatasetError(f"{path} does not match its sidecar (SHA-256 differs): the file is truncated, corrupt or was replaced")
     noisy = config is not None and bool(config.noise) and split == "train"
     try:
@@ -469,7 +473,8 @@ def ensure_dataset(
     matches, else generated and saved. Returns ``(dataset, reused)``. A directory that holds a
     different dataset is replaced only with ``overwrite``. A matching sidecar whose array files are
     all absent (a reproduction under git keeps the sidecar, not the arrays) is generated again, and
-    the new arrays must have the sidecar's SHA-256 hashes: the same data, bit for bit."""
+    the new arrays must be the recorded data: the same bits, or on another machine the same within
+    :data:`REGENERATION_TOLERANCE` (see :func:`_regenerate`)."""
     root = Path(directory)
     if root.exists() and not root.is_dir():
         raise ConfigurationError(f"{root} exists and is not a directory")
@@ -477,7 +482,7 @@ def ensure_dataset(
         recorded = read_sidecar(root)["splits"]
         if any((root / recorded[split]["file"]).exists() for split in SPLITS):
             return load_dataset(root), True
-        return _regenerate(system, config, root, recorded, progress=progress, max_memory=max_memory), False
+        return _regenerate(system, config, root, progress=progress, max_memory=max_memory), False
     if (root / "dataset.json").exists() and not overwrite:
         raise DatasetError(f"{root} already holds a different dataset; choose another --out or pass --overwrite")
     require_memory(f"the dataset ({_sample_count(config):,} samples)", dataset_bytes(system, config), max_memory)  # before any file
@@ -487,22 +492,76 @@ def ensure_dataset(
     return load_dataset(root), False  # as a later reader will see it (sidecar with file hashes)
 
 
-def _regenerate(system: AbstractBenchmarkSystem, config: DatasetConfig, root: Path, recorded: dict[str, Any], *,
+REGENERATION_TOLERANCE = 1e-6
+"""How far arrays generated again may lie from the recorded ones and still be the same dataset: the
+largest difference of an end state (every trajectory's last position and velocity), over the
+largest recorded magnitude (at least 1). Ground truth is bit-identical on one machine, but XLA's
+CPU code differs between processors (vector width, fused multiply-adds), and in the last bits
+its results do too. A sidecar written before end states were recorded is compared by its
+summary instead: the largest speed (relative) and the energy drifts and constraint residuals
+(absolute), a weaker check."""
+
+
+def _end_states(split: Trajectories) -> dict[str, list]:
+    """Every trajectory's last position and velocity, for comparing arrays generated again."""
+    return {"q": split.q[:, -1].tolist(), "v": split.v[:, -1].tolist()}
+
+
+def _regeneration_deviation(recorded: dict[str, Any], produced: dict[str, Any], split: str) -> tuple[float, str]:
+    """How far the ``produced`` sidecar's ``split`` lies from the ``recorded`` one, and what was compared."""
+    if "end_states" in recorded["splits"][split]:
+        deviation = 0.0
+        for name in ("q", "v"):
+            old = np.asarray(recorded["splits"][split]["end_states"][name])
+            new = np.asarray(produced["splits"][split]["end_states"][name])
+            if old.shape != new.shape:
+                return math.inf, "end states"
+            deviation = max(deviation, float(np.abs(new - old).max(initial=0.0) / max(1.0, np.abs(old).max(initial=0.0))))
+        return deviation, "end states"
+    old, new = recorded["summary"][split], produced["summary"][split]
+    deviations = [abs(new["max_speed"] - old["max_speed"]) / max(1.0, abs(old["max_speed"]))]
+    deviations += [abs(new[key] - old[key]) for key in old if key.startswith("max_abs_")]
+    return max(deviations), "summary (largest speed, energy drift, constraint residuals)"
+
+
+def _regenerate(system: AbstractBenchmarkSystem, config: DatasetConfig, root: Path, *,
                 progress: Callable[[int], None] | None, max_memory: str | None) -> Dataset:
-    """Generate the arrays of the dataset whose sidecar ``root`` keeps, and check them against it."""
+    """Generate the arrays of the dataset whose sidecar ``root`` keeps and check them against it:
+    the same bits, or (another machine's floating point) within :data:`REGENERATION_TOLERANCE`, in
+    which case the sidecar keeps its record and notes the new arrays' hashes and their deviation."""
     require_memory(f"the dataset ({_sample_count(config):,} samples)", dataset_bytes(system, config), max_memory)
-    sidecar = (root / "dataset.json").read_bytes()
+    as_recorded = (root / "dataset.json").read_bytes()
+    sidecar = read_sidecar(root)
     with _io.DirectoryLock(root):
         save_dataset(generate_dataset(system, config, progress=progress, max_memory=max_memory), root)
-    produced = read_sidecar(root)["splits"]
-    differing = [split for split in SPLITS if produced[split]["sha256"] != recorded[split]["sha256"]]
-    if differing:
-        raise DatasetError(
-            f"the {', '.join(differing)} arrays generated again in {root} differ from the SHA-256 its sidecar recorded: this "
-            "machine's ground truth is not bit-identical to the recording machine's, so the runs scored on the recorded data "
-            "do not match these; the new arrays and sidecar are kept"
-        )
-    _io.atomic_write_bytes(root / "dataset.json", sidecar)  # the same data: the recorded sidecar stays as it was
+        produced = read_sidecar(root)
+        for split in SPLITS:
+            entry = sidecar["splits"][split]
+            entry.pop("regenerated", None)
+            if produced["splits"][split]["sha256"] == entry["sha256"]:
+                continue
+            deviation, compared = _regeneration_deviation(sidecar, produced, split)
+            if not deviation <= REGENERATION_TOLERANCE:
+                for name in SPLITS:
+                    (root / sidecar["splits"][name]["file"]).unlink(missing_ok=True)
+                _io.atomic_write_bytes(root / "dataset.json", as_recorded)
+                raise DatasetError(
+                    f"the {split} arrays generated again in {root} differ from those its sidecar recorded by {deviation:.3g} "
+                    f"(compared: {compared}; at most {REGENERATION_TOLERANCE:g} is the same data): the runs scored on the "
+                    "recorded data would not match these; the sidecar is kept as recorded"
+                )
+            entry["regenerated"] = {
+                "sha256": produced["splits"][split]["sha256"],
+                "deviation": deviation,
+                "compared": compared,
+                "created": produced["created"],
+                "machine": produced["machine"],
+                "versions": produced["versions"],
+            }
+        if sidecar == json.loads(as_recorded):
+            _io.atomic_write_bytes(root / "dataset.json", as_recorded)  # the same data: the sidecar stays as it was
+        else:
+            _io.atomic_write_json(root / "dataset.json", sidecar)
     return load_dataset(root)
 
 
