@@ -337,6 +337,12 @@ def save_dataset(dataset: Dataset, directory: str | Path) -> Path:
     """Write the dataset atomically into ``directory`` (array files first, the sidecar last)."""
     root = Path(directory)
     root.mkdir(parents=True, exist_ok=True)
+    _io.atomic_write_json(root / "dataset.json", _save_arrays(dataset, root))
+    return root
+
+
+def _save_arrays(dataset: Dataset, root: Path) -> dict[str, Any]:
+    """Write both splits' array files atomically into ``root``; returns the sidecar that describes them."""
     metadata = json.loads(json.dumps(dataset.metadata))
     metadata["splits"] = {}
     for split in SPLITS:
@@ -353,8 +359,7 @@ def save_dataset(dataset: Dataset, directory: str | Path) -> Path:
             "constraints": int(trajectories.position_residual.shape[-1]),
             "end_states": _end_states(trajectories),
         }
-    _io.atomic_write_json(root / "dataset.json", metadata)
-    return root
+    return metadata
 
 
 def read_sidecar(directory: str | Path) -> dict[str, Any]:
@@ -530,11 +535,10 @@ def _regenerate(system: AbstractBenchmarkSystem, config: DatasetConfig, root: Pa
     the same bits, or (another machine's floating point) within :data:`REGENERATION_TOLERANCE`, in
     which case the sidecar keeps its record and notes the new arrays' hashes and their deviation."""
     require_memory(f"the dataset ({_sample_count(config):,} samples)", dataset_bytes(system, config), max_memory)
-    as_recorded = (root / "dataset.json").read_bytes()
+    as_recorded = (root / "dataset.json").read_bytes()  # never overwritten until the new arrays are judged
     sidecar = read_sidecar(root)
     with _io.DirectoryLock(root):
-        save_dataset(generate_dataset(system, config, progress=progress, max_memory=max_memory), root)
-        produced = read_sidecar(root)
+        produced = _save_arrays(generate_dataset(system, config, progress=progress, max_memory=max_memory), root)
         for split in SPLITS:
             entry = sidecar["splits"][split]
             entry.pop("regenerated", None)
@@ -544,7 +548,6 @@ def _regenerate(system: AbstractBenchmarkSystem, config: DatasetConfig, root: Pa
             if not deviation <= REGENERATION_TOLERANCE:
                 for name in SPLITS:
                     (root / sidecar["splits"][name]["file"]).unlink(missing_ok=True)
-                _io.atomic_write_bytes(root / "dataset.json", as_recorded)
                 raise DatasetError(
                     f"the {split} arrays generated again in {root} differ from those its sidecar recorded by {deviation:.3g} "
                     f"(compared: {compared}; at most {REGENERATION_TOLERANCE:g} is the same data): the runs scored on the "
@@ -558,9 +561,7 @@ def _regenerate(system: AbstractBenchmarkSystem, config: DatasetConfig, root: Pa
                 "machine": produced["machine"],
                 "versions": produced["versions"],
             }
-        if sidecar == json.loads(as_recorded):
-            _io.atomic_write_bytes(root / "dataset.json", as_recorded)  # the same data: the sidecar stays as it was
-        else:
+        if sidecar != json.loads(as_recorded):  # the same bits leave the sidecar as it was
             _io.atomic_write_json(root / "dataset.json", sidecar)
     return load_dataset(root)
 
