@@ -258,3 +258,20 @@ def test_a_sidecar_without_end_states_is_compared_by_its_summary(tmp_path):
     _record_from_another_machine(tmp_path / "d", faster)
     with pytest.raises(mdann.DatasetError, match=r"differ from those its sidecar recorded by 0\.000999 \(compared: summary"):
         ensure_dataset(system, config, tmp_path / "d")
+
+
+def test_a_sidecar_records_the_processor_and_its_vector_instruction_sets(tmp_path):
+    """The instruction sets decide how XLA's CPU code rounds, so the sidecar says which generated the data."""
+    from pathlib import Path
+
+    from mdann.provenance import SIMD_FEATURES
+
+    system, config = DoublePendulum(m1=1.0, m2=100.0), DatasetConfig(n_train=1, n_test=1, t_train=0.1, t_test=0.1, dt=0.01)
+    recorded = generate_dataset(system, config).metadata["machine"]
+    cpuinfo = Path("/proc/cpuinfo")
+    if not cpuinfo.exists():
+        assert recorded["simd"] is None
+        return
+    flags = set(next(line for line in cpuinfo.read_text().splitlines() if line.startswith(("flags", "Features"))).split(":", 1)[1].split())
+    assert recorded["simd"] == [feature for feature in SIMD_FEATURES if feature in flags]
+    assert recorded["jax_backend"] == "cpu" and recorded["platform"]

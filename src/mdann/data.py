@@ -13,7 +13,6 @@ import datetime
 import hashlib
 import json
 import math
-import platform
 import time
 import zipfile
 from collections.abc import Callable
@@ -27,7 +26,7 @@ import numpy as np
 
 from mdann import _io
 from mdann._memory import require_memory
-from mdann.provenance import versions
+from mdann.provenance import machine, versions
 from mdann.errors import ConfigurationError, DatasetError, SimulationError
 from mdann.mechanics import body_count, choose_kkt_solver, kinetic_energy, velocity_constraint
 from mdann.simulate import PAPER_ATOL, PAPER_RTOL, SOLVERS, require_float64, simulate
@@ -324,7 +323,7 @@ def generate_dataset(
         "wall_seconds": time.perf_counter() - started,
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "versions": versions(),
-        "machine": {"platform": platform.platform(), "processor": platform.machine(), "jax_backend": jax.default_backend()},
+        "machine": {**machine(), "jax_backend": jax.default_backend()},
     }
     return Dataset(system=system, config=config, train=train, test=test, metadata=metadata)
 

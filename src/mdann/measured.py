@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import csv
 import datetime
-import platform
 import time
 from pathlib import Path
 from typing import Any
@@ -33,7 +32,7 @@ from mdann.config import IMPORT_TOLERANCE
 from mdann.data import FORMAT, FORMAT_VERSION, Dataset, Trajectories, energies_and_residuals, summarize
 from mdann.errors import DatasetError
 from mdann.mechanics import body_count
-from mdann.provenance import versions
+from mdann.provenance import machine, versions
 from mdann.simulate import require_float64
 from mdann.systems import AbstractBenchmarkSystem
 
@@ -271,7 +270,7 @@ def import_trajectories(
         "wall_seconds": time.perf_counter() - started,
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "versions": versions(),
-        "machine": {"platform": platform.platform(), "processor": platform.machine()},
+        "machine": machine(),
     }
     return Dataset(system=system, config=None, train=train, test=test, metadata=metadata)
 

@@ -27,6 +27,30 @@ def source_revision() -> str | None:
     return commit + ("+modified" if modified else "") if commit else None
 
 
+SIMD_FEATURES = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512_bf16", "amx_tile", "neon", "asimd", "sve")
+"""The vector instruction sets recorded of a machine: XLA compiles its CPU code for those present, so
+two processors can round the same computation differently."""
+
+
+@functools.cache
+def machine() -> dict[str, str | list[str] | None]:
+    """The platform, the processor's model and its vector instruction sets (from ``/proc/cpuinfo``
+    where there is one; ``None`` elsewhere)."""
+    try:
+        cpuinfo = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return {"platform": platform.platform(), "processor": platform.machine(), "cpu": platform.processor() or None, "simd": None}
+    fields = dict(line.split(":", 1) for line in cpuinfo.splitlines() if ":" in line)
+    fields = {key.strip(): value.strip() for key, value in fields.items()}
+    flags = set((fields.get("flags") or fields.get("Features") or "").split())
+    return {
+        "platform": platform.platform(),
+        "processor": platform.machine(),
+        "cpu": fields.get("model name") or fields.get("CPU part"),
+        "simd": [feature for feature in SIMD_FEATURES if feature in flags],
+    }
+
+
 def versions() -> dict[str, str | None]:
     """mdann's version and commit, and the versions of JAX, Equinox, Diffrax, NumPy and Python
     (imports JAX, Equinox and Diffrax)."""
@@ -49,4 +73,4 @@ def versions() -> dict[str, str | None]:
     }
 
 
-__all__ = ["source_revision", "versions"]
+__all__ = ["SIMD_FEATURES", "machine", "source_revision", "versions"]

@@ -67,6 +67,15 @@ def _code_revisions(sittings: list[dict[str, Any]]) -> str:
     return "mdann commit " + ", ".join(f"{commit} ({span(numbers)})" for commit, numbers in runs)
 
 
+
+def _machine_line(machine: dict[str, Any]) -> str:
+    """The report's machine: platform, processor model and vector instruction sets (when recorded), cores."""
+    parts = [machine["platform"]]
+    if machine.get("cpu"):
+        parts.append(machine["cpu"] + (f" ({', '.join(machine['simd'])})" if machine.get("simd") else ""))
+    return ", ".join(parts + [f"{machine['cpus']} CPU cores"])
+
+
 def markdown(results: dict[str, Any], names: list[str], context: dict[str, Any], written: dict[str, list[str]], notes: str | None) -> str:
     from mdann.metrics import EVALUATION_INTEGRATOR as E
 
@@ -80,7 +89,7 @@ def markdown(results: dict[str, Any], names: list[str], context: dict[str, Any],
         f"Command: `{context.get('command') or 'mdann reproduce'}`  ",
         f"Wall time: {_wall_time(context['wall_seconds'])} over {len(sittings)} sitting(s){_interrupted(sittings)} "
         f"(a sitting that found everything on disk only rebuilds the report).  ",
-        f"Machine: {context['machine']['platform']}, {context['machine']['cpus']} CPU cores.  ",
+        f"Machine: {_machine_line(context['machine'])}.  ",
         "Versions: " + ", ".join(f"{k} {v}" for k, v in results["versions"].items() if k != "mdann_commit") + ".  ",
         f"Code: {_code_revisions(sittings)}.",
         "",

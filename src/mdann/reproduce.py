@@ -20,7 +20,6 @@ import contextlib
 import dataclasses
 import json
 import os
-import platform
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -43,6 +42,7 @@ from mdann.experiments import (  # noqa: F401  (re-exported: the runner's public
     preset,
     resolve_experiments,
 )
+from mdann.provenance import machine, source_revision
 from mdann.report import write_outputs
 from mdann.runs import CARRIED_FILE, INTEGRATOR_FILE, MODEL_FILE, STATE_FILE, Layout, carried_entry, read_carried
 from mdann.rollout import Dopri5, Integrator
@@ -589,12 +589,10 @@ def _record_sitting(
 ) -> None:
     """Append this sitting to ``reproduce.json`` (also when interrupted, so that the wall time of a
     reproduction done in several sittings adds up)."""
-    from mdann.provenance import source_revision
-
     state["sittings"].append({
         "experiments": names, "wall_seconds": round(wall, 1), "workers": workers, "failures": failures,
         "began": began, "finished": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "interrupted": interrupted,
-        "mdann_commit": source_revision(),
+        "mdann_commit": source_revision(), "machine": machine(),
     })
     _io.atomic_write_json(out / STATE_FILE, state)
 
@@ -609,7 +607,7 @@ def _report_context(
         "command": command,
         "sittings": state["sittings"],
         "wall_seconds": sum(s["wall_seconds"] for s in state["sittings"]),
-        "machine": {"platform": platform.platform(), "processor": platform.machine(), "cpus": os.cpu_count()},
+        "machine": {**machine(), "cpus": os.cpu_count()},
         "integrators": integrators,
     }
 
