@@ -32,7 +32,6 @@ SIMD_FEATURES = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512_bf16", "amx_
 two processors can round the same computation differently."""
 
 
-@functools.cache
 def machine() -> dict[str, str | list[str] | None]:
     """The platform, the processor's model and its vector instruction sets (from ``/proc/cpuinfo``
     where there is one; ``None`` elsewhere)."""

@@ -67,7 +67,6 @@ def _code_revisions(sittings: list[dict[str, Any]]) -> str:
     return "mdann commit " + ", ".join(f"{commit} ({span(numbers)})" for commit, numbers in runs)
 
 
-
 def _machine_line(machine: dict[str, Any]) -> str:
     """The report's machine: platform, processor model and vector instruction sets (when recorded), cores."""
     parts = [machine["platform"]]
