@@ -167,11 +167,20 @@ def test_control_loss_gradient_matches_finite_differences():
     assert analytic == pytest.approx(numeric, rel=1e-5)
 
 
-def test_learned_control_tracks_the_speed_and_approaches_the_exact_pull():
-    from mdann.control import deploy, learn_control
+LEARNED_1 = dict(adam_steps=30, lbfgs_steps=40, width=8, samples=24)  # a one-unit control, trained in seconds
 
-    mast = ScissorMast(1)
-    training = learn_control(mast, adam_steps=30, lbfgs_steps=40, width=8, samples=24)
+
+@pytest.fixture(scope="module")
+def learned_1():
+    from mdann.control import learn_control
+
+    return learn_control(ScissorMast(1), **LEARNED_1)
+
+
+def test_learned_control_tracks_the_speed_and_approaches_the_exact_pull(learned_1):
+    from mdann.control import deploy
+
+    mast, training = ScissorMast(1), learned_1
     losses = [record["loss"] for record in training.history]
     assert losses[-1] < 1e-4 * losses[0]
     deployment = deploy(mast, training.network)
@@ -186,6 +195,37 @@ def test_learned_control_tracks_the_speed_and_approaches_the_exact_pull():
     assert paper.details["solver"] == "dopri5 rtol 1e-06 atol 1e-09"
     assert abs(paper.deployment_time - deployment.deployment_time) < 1e-4
     assert deployment.position_violation.max() < paper.position_violation.max() < 1e-4
+
+
+def _interrupt_at(phase: str, step: int):
+    """A progress report that stops the training (as Ctrl-C would) once it has logged ``phase`` ``step``."""
+    def report(record):
+        if (record["phase"], record["step"]) == (phase, step):
+            raise KeyboardInterrupt
+    return report
+
+
+def test_an_interrupted_control_training_resumes_to_the_uninterrupted_result(tmp_path, learned_1):
+    from mdann.checkpoint import read_checkpoint_header
+    from mdann.control import learn_control
+    from mdann.errors import MdannError
+
+    mast, options, reference = ScissorMast(1), LEARNED_1, learned_1
+    path = tmp_path / "control.checkpoint.eqx"
+    for phase, step in (("adam", 10), ("lbfgs", 10)):  # stopped in each phase, then resumed
+        with pytest.raises(KeyboardInterrupt):
+            learn_control(mast, **options, checkpoint=path, report=_interrupt_at(phase, step))
+        header = read_checkpoint_header(path)
+        assert (header["phase"], header["done"]) == (phase, step + 1)
+    resumed = learn_control(mast, **options, checkpoint=path)
+    assert [(r["phase"], r["step"], r["loss"]) for r in resumed.history] == [(r["phase"], r["step"], r["loss"]) for r in reference.history]
+    for leaf, expected in zip(jax.tree_util.tree_leaves(resumed.network), jax.tree_util.tree_leaves(reference.network)):
+        np.testing.assert_array_equal(np.asarray(leaf), np.asarray(expected))
+    # a finished checkpoint gives the trained network again without training
+    again = learn_control(mast, **options, checkpoint=path, report=_interrupt_at("adam", 0))
+    np.testing.assert_array_equal(np.asarray(again.network(jnp.asarray(1.0))), np.asarray(reference.network(jnp.asarray(1.0))))
+    with pytest.raises(MdannError, match="other settings \\(lbfgs_steps\\)"):
+        learn_control(mast, **{**options, "lbfgs_steps": 50}, checkpoint=path)
 
 
 def test_training_times_cover_the_deployment_uniformly_or_at_chebyshev_points():

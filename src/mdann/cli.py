@@ -309,7 +309,9 @@ def build_parser() -> argparse.ArgumentParser:
     mast.add_argument("--atol", type=_positive_float, default=1e-14, help="absolute tolerance (default 1e-14)")
     mast.add_argument("--baumgarte", type=_positive_float, default=None, metavar="RATE",
                       help="Baumgarte stabilization with alpha = beta = RATE (1/s); default none")
-    mast.add_argument("--out", type=Path, default=None, metavar="DIR", help="write deployment.json and the figures here")
+    mast.add_argument("--out", type=Path, default=None, metavar="DIR",
+                      help="write deployment.json and the figures here; a learned control's training checkpoints to "
+                           "DIR/control.checkpoint.eqx and, run again with the same options, resumes from it")
     mast.add_argument("--json", action="store_true", help="print the summary, with the sampled t and u, as one JSON object")
     mast.add_argument("--max-memory", metavar="SIZE", help="refuse a deployment whose estimated memory exceeds SIZE (8G, off; default: half the memory available)")
     return parser
@@ -591,13 +593,20 @@ def command_mast(args: argparse.Namespace) -> int:
         from tqdm import tqdm
 
         total = args.adam_steps + args.lbfgs_steps
+        checkpoint = None
+        if args.out is not None:
+            args.out.mkdir(parents=True, exist_ok=True)
+            checkpoint = args.out / "control.checkpoint.eqx"
+            if checkpoint.exists():
+                print(f"resuming the control training from {checkpoint}", file=sys.stderr)
         with tqdm(total=total, desc="training u_θ(t)", unit="step", disable=None, file=sys.stderr) as bar:
             def progress(record: dict[str, Any]) -> None:
                 bar.n = record["step"] + (args.adam_steps if record["phase"] == "lbfgs" else 0)
                 bar.set_postfix(phase=record["phase"], loss=f"{record['loss']:.2e}", refresh=True)
 
             training = learn_control(
-                mast, adam_steps=args.adam_steps, lbfgs_steps=args.lbfgs_steps, sampling=args.sampling, seed=args.seed, report=progress
+                mast, adam_steps=args.adam_steps, lbfgs_steps=args.lbfgs_steps, sampling=args.sampling, seed=args.seed, report=progress,
+                checkpoint=checkpoint,
             )
         deployment = deploy(mast, training.network, dt=args.dt, max_memory=args.max_memory)
         exact_u = np.interp(deployment.t, exact.t, exact.u)

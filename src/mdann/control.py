@@ -14,8 +14,11 @@ extension and reports it like the exact one.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import json
 import time
-from typing import Any
+from pathlib import Path
+from typing import Any, Callable
 
 import equinox as eqx
 import jax
@@ -25,7 +28,8 @@ import optax
 from jaxtyping import Array
 
 from mdann._memory import require_memory
-from mdann.errors import ConfigurationError
+from mdann.checkpoint import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, load_checkpoint, read_checkpoint_header, save_checkpoint
+from mdann.errors import ConfigurationError, MdannError
 from mdann.mechanics import (
     AbstractKKTSolver,
     Baumgarte,
@@ -297,43 +301,72 @@ class ControlTraining:
     seconds: float
 
 
-def learn_control(
-    mast: ScissorMast,
-    *,
-    width: int = 32,
-    depth: int = 2,
-    scales: tuple[float, ...] = (1.0, 2.0, 4.0, 8.0, 16.0),
-    adam_steps: int = 300,
-    lbfgs_steps: int = 800,
-    lr: float = 3e-3,
-    samples: int = 72,
-    sampling: str = "uniform",
-    seed: int = 0,
-    rtol: float = 1e-10,
-    atol: float = 1e-12,
-    report=None,
-) -> ControlTraining:
-    """Train ``u_θ(t)`` by gradient descent through the simulated DAE so that the top rises at
-    ``mast.speed`` over the deployment time: Adam (cosine schedule, clipping) to get close, then
-    L-BFGS, whose curvature model suits this nearly quadratic, badly scaled problem. The mast starts
-    from its folded, rising initial state; there is no driving constraint."""
-    require_float64("learned mast control")
-    for name, value in (("adam_steps", adam_steps), ("lbfgs_steps", lbfgs_steps), ("samples", samples)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < (2 if name == "samples" else 0):
-            raise ConfigurationError(f"{name} must be {'an integer ≥ 2' if name == 'samples' else 'a non-negative integer'}, got {value!r}")
+CONTROL_CHECKPOINT_KIND = "mast-control"
+PHASES = ("adam", "lbfgs")
+
+
+@dataclasses.dataclass(frozen=True)
+class _Progress:
+    """Where a control training stands: ``done`` steps of ``phase`` finished, with their parameters
+    and optimizer state (one object, so that an interrupt sees the old or the new state, never a mix)."""
+
+    phase: str
+    done: int
+    params: Any
+    state: Any
+
+
+def _save_control_checkpoint(path: Path, config: dict[str, Any], progress: _Progress, history: list[dict[str, Any]], seconds: float) -> None:
+    header = {"format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION, "kind": CONTROL_CHECKPOINT_KIND,
+              "config": config, "phase": progress.phase, "done": progress.done, "history": history, "seconds": seconds}
+    save_checkpoint(path, header, progress.params, progress.state)
+
+
+def _resumed_control(path: Path, config: dict[str, Any], params, initial_states: dict[str, Any]) -> tuple[_Progress, list, float] | None:
+    """The progress, history and seconds of the control checkpoint at ``path`` (``None`` if there is
+    none); an error if it holds another training."""
+    if not path.exists():
+        return None
+    header = read_checkpoint_header(path)
+    if header.get("kind") != CONTROL_CHECKPOINT_KIND or header.get("phase") not in PHASES:
+        raise MdannError(f"{path} is not the checkpoint of a mast control training")
+    if header.get("config") != config:
+        differing = sorted(key for key in {**config, **header.get("config", {})} if header.get("config", {}).get(key) != config.get(key))
+        raise MdannError(f"{path} holds a control training with other settings ({', '.join(differing)}); "
+                         "remove it to start afresh, or train with its settings to resume it")
+    _, params, state = load_checkpoint(path, params, initial_states[header["phase"]])
+    return _Progress(header["phase"], int(header["done"]), params, state), list(header["history"]), float(header["seconds"])
+
+
+@dataclasses.dataclass(frozen=True)
+class _ControlProgram:
+    """What a control training with given settings needs: the initial network split into trainable
+    ``params`` and ``static`` parts, each phase's initial optimizer state and its compiled step."""
+
+    params: Any
+    static: Any
+    initial_states: dict[str, Any]
+    steps: dict[str, Callable]
+
+
+@functools.lru_cache(maxsize=4)
+def _control_program(settings: str) -> _ControlProgram:
+    """The program of the control training whose settings are the JSON ``settings``; cached, so that a
+    resumed or repeated training in the same process does not compile its steps again."""
+    config = json.loads(settings)
+    mast = ScissorMast(**config["mast"])
     free = _mechanism(mast)
     q0, v0 = mast.initial_state()
     kkt = choose_kkt_solver(free, q0)
-    ts = training_times(mast.deployment_time, samples, sampling)
-    network = ControlNetwork(mast.deployment_time, 100.0 * mast.units, width=width, depth=depth, scales=scales, key=jax.random.PRNGKey(seed))
+    ts = training_times(mast.deployment_time, config["samples"], config["sampling"])
+    network = ControlNetwork(mast.deployment_time, 100.0 * mast.units, width=config["width"], depth=config["depth"],
+                             scales=tuple(config["scales"]), key=jax.random.PRNGKey(config["seed"]))
     params, static = eqx.partition(network, eqx.is_inexact_array)
 
     def loss(p):
-        return _speed_loss(p, static, free, kkt, q0, v0, ts, rtol, atol)
+        return _speed_loss(p, static, free, kkt, q0, v0, ts, config["rtol"], config["atol"])
 
-    history: list[dict[str, Any]] = []
-    started = time.perf_counter()
-    adam = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(optax.cosine_decay_schedule(lr, max(adam_steps, 1))))
+    adam = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(optax.cosine_decay_schedule(config["lr"], max(config["adam_steps"], 1))))
 
     @eqx.filter_jit
     def adam_step(p, state):
@@ -350,20 +383,77 @@ def learn_control(
         updates, state = lbfgs.update(grad, state, p, value=value, grad=grad, value_fn=loss)
         return eqx.apply_updates(p, updates), state, value
 
-    for phase, steps, step, state in (
-        ("adam", adam_steps, adam_step, adam.init(params)),
-        ("lbfgs", lbfgs_steps, lbfgs_step, lbfgs.init(params)),
-    ):
-        for index in range(steps):
-            params, state, value = step(params, state)
-            value = float(value)
-            if not np.isfinite(value):
-                raise ConfigurationError(f"the control training diverged ({phase} step {index}); lower --lr")
-            if index % 10 == 0 or index == steps - 1:
-                history.append({"phase": phase, "step": index, "loss": value, "seconds": round(time.perf_counter() - started, 2)})
-                if report is not None:
-                    report(history[-1])
-    return ControlTraining(network=eqx.combine(params, static), history=history, seconds=time.perf_counter() - started)
+    # L-BFGS starts from the state of the untrained network, as it always has (its first update has no memory)
+    return _ControlProgram(params, static, {"adam": adam.init(params), "lbfgs": lbfgs.init(params)}, {"adam": adam_step, "lbfgs": lbfgs_step})
+
+
+def learn_control(
+    mast: ScissorMast,
+    *,
+    width: int = 32,
+    depth: int = 2,
+    scales: tuple[float, ...] = (1.0, 2.0, 4.0, 8.0, 16.0),
+    adam_steps: int = 300,
+    lbfgs_steps: int = 800,
+    lr: float = 3e-3,
+    samples: int = 72,
+    sampling: str = "uniform",
+    seed: int = 0,
+    rtol: float = 1e-10,
+    atol: float = 1e-12,
+    report=None,
+    checkpoint: str | Path | None = None,
+) -> ControlTraining:
+    """Train ``u_θ(t)`` by gradient descent through the simulated DAE so that the top rises at
+    ``mast.speed`` over the deployment time: Adam (cosine schedule, clipping) to get close, then
+    L-BFGS, whose curvature model suits this nearly quadratic, badly scaled problem. The mast starts
+    from its folded, rising initial state; there is no driving constraint.
+
+    With ``checkpoint`` (a file path) the network and optimizer state are written there atomically
+    every 10 steps, at the end and on an interrupt (Ctrl-C, SIGTERM); a later call with the same
+    settings resumes from it and ends where an uninterrupted training would."""
+    require_float64("learned mast control")
+    for name, value in (("adam_steps", adam_steps), ("lbfgs_steps", lbfgs_steps), ("samples", samples)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < (2 if name == "samples" else 0):
+            raise ConfigurationError(f"{name} must be {'an integer ≥ 2' if name == 'samples' else 'a non-negative integer'}, got {value!r}")
+    settings = json.dumps({
+        "mast": mast.parameters(), "width": width, "depth": depth, "scales": [float(s) for s in scales],
+        "adam_steps": adam_steps, "lbfgs_steps": lbfgs_steps, "lr": lr, "samples": samples, "sampling": sampling, "seed": seed,
+        "rtol": rtol, "atol": atol,
+    }, sort_keys=True)
+    config = json.loads(settings)
+    program = _control_program(settings)
+    params, static, initial_states = program.params, program.static, program.initial_states
+    phases = {"adam": (adam_steps, program.steps["adam"]), "lbfgs": (lbfgs_steps, program.steps["lbfgs"])}
+    path = None if checkpoint is None else Path(checkpoint)
+    resumed = None if path is None else _resumed_control(path, config, params, initial_states)
+    progress, history, spent = resumed or (_Progress("adam", 0, params, initial_states["adam"]), [], 0.0)
+    started = time.perf_counter() - spent
+
+    def save() -> None:
+        if path is not None:
+            _save_control_checkpoint(path, config, progress, history, round(time.perf_counter() - started, 2))
+
+    try:
+        for phase in PHASES[PHASES.index(progress.phase):]:
+            steps, step = phases[phase]
+            if phase != progress.phase:
+                progress = _Progress(phase, 0, progress.params, initial_states[phase])
+            for index in range(progress.done, steps):
+                new_params, new_state, value = step(progress.params, progress.state)
+                value = float(value)
+                if not np.isfinite(value):
+                    raise ConfigurationError(f"the control training diverged ({phase} step {index}); lower --lr")
+                progress = _Progress(phase, index + 1, new_params, new_state)
+                if index % 10 == 0 or index == steps - 1:
+                    history.append({"phase": phase, "step": index, "loss": value, "seconds": round(time.perf_counter() - started, 2)})
+                    save()
+                    if report is not None:
+                        report(history[-1])
+    except KeyboardInterrupt:
+        save()
+        raise
+    return ControlTraining(network=eqx.combine(progress.params, static), history=history, seconds=time.perf_counter() - started)
 
 
 @eqx.filter_jit

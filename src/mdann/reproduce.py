@@ -332,7 +332,8 @@ PAPER_DEPLOYMENT_SOLVER = {"solver": "dopri5", "rtol": 1e-6, "atol": 1e-9}
 @worker_task
 def run_mast_task(task: MastTask) -> dict[str, Any]:
     """Deploy the mast with the exact or a learned control; write its summary and figure (skipped
-    when the summary of the same configuration is on disk)."""
+    when the summary of the same configuration is on disk). A learned control's training resumes
+    from its checkpoint beside the summary."""
     from mdann import figures
     from mdann.control import deploy, exact_inverse_dynamics, learn_control
     from mdann.systems.mast import ScissorMast
@@ -349,7 +350,7 @@ def run_mast_task(task: MastTask) -> dict[str, Any]:
         deployment = exact_inverse_dynamics(mast)
     else:
         adam, lbfgs = task.control_steps
-        training = learn_control(mast, adam_steps=adam, lbfgs_steps=lbfgs)
+        training = learn_control(mast, adam_steps=adam, lbfgs_steps=lbfgs, checkpoint=path.with_suffix(".checkpoint.eqx"))
         deployment = deploy(mast, training.network)
         exact = exact_inverse_dynamics(mast)
         paper = deploy(mast, training.network, **PAPER_DEPLOYMENT_SOLVER).summary()
