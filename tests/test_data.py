@@ -232,6 +232,12 @@ def test_arrays_generated_again_on_another_machine_keep_the_recorded_fingerprint
         ensure_dataset(system, config, tmp_path / "d")
     assert (tmp_path / "d" / "dataset.json").read_bytes() == refused  # kept as recorded
     assert not (tmp_path / "d" / "test.npz").exists()
+    # asked to, the arrays are scored on, and the sidecar says by how much they are beyond the tolerance
+    accepted, _ = ensure_dataset(system, config, tmp_path / "d", accept_regenerated=True)
+    regenerated = accepted.metadata["splits"]["test"]["regenerated"]
+    assert regenerated["beyond_tolerance"] == REGENERATION_TOLERANCE and 1e-5 < regenerated["deviation"] < 1e-4
+    assert accepted.metadata["splits"]["test"]["sha256"] == "0" * 64 and np.array_equal(accepted.test.q, original.test.q)
+    assert load_dataset(tmp_path / "d").metadata["splits"]["test"]["regenerated"] == regenerated
 
 
 def test_a_sidecar_without_end_states_is_compared_by_its_summary(tmp_path):

@@ -252,6 +252,21 @@ def test_a_preset_with_tight_evaluation_scores_each_run_and_the_floor_twice(tmp_
     assert (tmp_path / "runs" / "coupled-pendulum" / "node" / "metrics_tight.json").stat().st_mtime_ns == written
 
 
+def test_a_dataset_that_cannot_be_made_fails_its_setting_and_the_others_go_on(tmp_path):
+    """One setting's dataset refused (here a directory that holds another dataset) stops only its own
+    trainings: the other setting is trained and scored, and the report says why the first waits."""
+    setting = EXPERIMENTS["table2"].settings[0]
+    data = tmp_path / "data" / setting.key
+    data.mkdir(parents=True)
+    (data / "dataset.json").write_text("{not json")
+    with pytest.raises(mdann.MdannError, match=rf"1 task\(s\) failed .*{setting.key} · dataset: "):
+        reproduce(["table1", "table2"], "smoke", tmp_path, models=["node"], workers=1, say=lambda line: None)
+    assert (tmp_path / "runs" / "coupled-pendulum" / "node" / "metrics.json").exists()
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert "table2" not in results or "node" not in results["table2"]
+    assert results["pending"]["table2"]["node"].startswith("failed in the last sitting: ") and "dataset.json" in results["pending"]["table2"]["node"]
+
+
 def test_pending_mast_deployments_say_why(tmp_path):
     chosen = dataclasses.asdict(preset("quick"))
     (tmp_path / "mast" / "n=5").mkdir(parents=True)

@@ -282,6 +282,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--report-only", action="store_true",
         help="rebuild report.md, results.json and figures/ from what DIR holds, training nothing (also while a sitting runs)",
     )
+    reproduce.add_argument(
+        "--accept-regenerated", action="store_true",
+        help="a dataset whose arrays, generated again on this machine, differ from its record by more than 1e-6 is "
+             "scored on as it is (its dataset.json records the deviation) instead of refused: a chaotic system's long "
+             "trajectories can differ that much between processors",
+    )
 
     mast = commands.add_parser(
         "mast",
@@ -567,7 +573,8 @@ def command_reproduce(args: argparse.Namespace) -> int:
         elif args.address is not None or args.storage != "shared" or args.cpus_per_task != 1.0 or args.gpus_per_task != 0.0:
             raise ConfigurationError("--address, --storage, --cpus-per-task and --gpus-per-task need --executor ray")
         results = reproduce(
-            names, args.preset, args.out, seeds=args.seeds, models=models, workers=args.workers, say=say, command=command, cluster=cluster
+            names, args.preset, args.out, seeds=args.seeds, models=models, workers=args.workers, say=say, command=command, cluster=cluster,
+            accept_regenerated=args.accept_regenerated,
         )
     if args.json:
         print(_io.json_text(results))

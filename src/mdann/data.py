@@ -472,13 +472,15 @@ def ensure_dataset(
     overwrite: bool = False,
     progress: Callable[[int], None] | None = None,
     max_memory: str | None = None,
+    accept_regenerated: bool = False,
 ) -> tuple[Dataset, bool]:
     """The dataset of ``system`` and ``config`` in ``directory``: reused (validated) when the sidecar
     matches, else generated and saved. Returns ``(dataset, reused)``. A directory that holds a
     different dataset is replaced only with ``overwrite``. A matching sidecar whose array files are
     all absent (a reproduction under git keeps the sidecar, not the arrays) is generated again, and
     the new arrays must be the recorded data: the same bits, or on another machine the same within
-    :data:`REGENERATION_TOLERANCE` (see :func:`_regenerate`)."""
+    :data:`REGENERATION_TOLERANCE` (see :func:`_regenerate`), or, with ``accept_regenerated``, any
+    deviation, which the sidecar then records as beyond the tolerance."""
     root = Path(directory)
     if root.exists() and not root.is_dir():
         raise ConfigurationError(f"{root} exists and is not a directory")
@@ -486,7 +488,7 @@ def ensure_dataset(
         recorded = read_sidecar(root)["splits"]
         if any((root / recorded[split]["file"]).exists() for split in SPLITS):
             return load_dataset(root), True
-        return _regenerate(system, config, root, progress=progress, max_memory=max_memory), False
+        return _regenerate(system, config, root, progress=progress, max_memory=max_memory, accept=accept_regenerated), False
     if (root / "dataset.json").exists() and not overwrite:
         raise DatasetError(f"{root} already holds a different dataset; choose another --out or pass --overwrite")
     require_memory(f"the dataset ({_sample_count(config):,} samples)", dataset_bytes(system, config), max_memory)  # before any file
@@ -529,10 +531,13 @@ def _regeneration_deviation(recorded: dict[str, Any], produced: dict[str, Any], 
 
 
 def _regenerate(system: AbstractBenchmarkSystem, config: DatasetConfig, root: Path, *,
-                progress: Callable[[int], None] | None, max_memory: str | None) -> Dataset:
+                progress: Callable[[int], None] | None, max_memory: str | None, accept: bool = False) -> Dataset:
     """Generate the arrays of the dataset whose sidecar ``root`` keeps and check them against it:
     the same bits, or (another machine's floating point) within :data:`REGENERATION_TOLERANCE`, in
-    which case the sidecar keeps its record and notes the new arrays' hashes and their deviation."""
+    which case the sidecar keeps its record and notes the new arrays' hashes and their deviation.
+    A larger deviation is refused unless ``accept``: a chaotic system's long test trajectories
+    carry the last-bit differences far, and its ground truth is then defined only up to them (the
+    evaluation floor shows how far a change of solver moves it); the sidecar then says so."""
     require_memory(f"the dataset ({_sample_count(config):,} samples)", dataset_bytes(system, config), max_memory)
     as_recorded = (root / "dataset.json").read_bytes()  # never overwritten until the new arrays are judged
     sidecar = read_sidecar(root)
@@ -544,13 +549,15 @@ def _regenerate(system: AbstractBenchmarkSystem, config: DatasetConfig, root: Pa
             if produced["splits"][split]["sha256"] == entry["sha256"]:
                 continue
             deviation, compared = _regeneration_deviation(sidecar, produced, split)
-            if not deviation <= REGENERATION_TOLERANCE:
+            beyond = not deviation <= REGENERATION_TOLERANCE
+            if beyond and not (accept and math.isfinite(deviation)):
                 for name in SPLITS:
                     (root / sidecar["splits"][name]["file"]).unlink(missing_ok=True)
                 raise DatasetError(
                     f"the {split} arrays generated again in {root} differ from those its sidecar recorded by {deviation:.3g} "
                     f"(compared: {compared}; at most {REGENERATION_TOLERANCE:g} is the same data): the runs scored on the "
-                    "recorded data would not match these; the sidecar is kept as recorded"
+                    "recorded data would not match these; the sidecar is kept as recorded (`mdann reproduce "
+                    "--accept-regenerated` scores on these arrays and records the deviation)"
                 )
             entry["regenerated"] = {
                 "sha256": produced["splits"][split]["sha256"],
@@ -559,6 +566,7 @@ def _regenerate(system: AbstractBenchmarkSystem, config: DatasetConfig, root: Pa
                 "created": produced["created"],
                 "machine": produced["machine"],
                 "versions": produced["versions"],
+                **({"beyond_tolerance": REGENERATION_TOLERANCE} if beyond else {}),
             }
         if sidecar != json.loads(as_recorded):  # the same bits leave the sidecar as it was
             _io.atomic_write_json(root / "dataset.json", sidecar)

@@ -132,6 +132,7 @@ class PrepareTask:
     directory: str
     batch: int
     rank: int = 0  # its first training's (see TrainingTask.rank), before which it goes by its cost
+    accept_regenerated: bool = False  # arrays generated again beyond the tolerance are scored on (data.ensure_dataset)
 
     @property
     def label(self) -> str:
@@ -149,7 +150,7 @@ class PrepareTask:
 
     @property
     def work(self) -> tuple[Callable[..., Any], tuple]:
-        return prepare_setting, (self.setting, self.preset, self.directory, self.batch)
+        return prepare_setting, (self.setting, self.preset, self.directory, self.batch, self.accept_regenerated)
 
     @property
     def reads(self) -> tuple[str, ...]:
@@ -160,7 +161,7 @@ class PrepareTask:
 
 
 @worker_task
-def prepare_setting(setting: Setting, preset: Preset, directory: str, batch: int) -> dict[str, Any]:
+def prepare_setting(setting: Setting, preset: Preset, directory: str, batch: int, accept_regenerated: bool = False) -> dict[str, Any]:
     """Generate (or reuse) the dataset of ``setting``, score the exact dynamics on it as a model is
     scored (the evaluation floor, for the report), and choose its training integrator once, by the
     integrator floor (the same for every model). All three are stored in the dataset's directory."""
@@ -172,7 +173,7 @@ def prepare_setting(setting: Setting, preset: Preset, directory: str, batch: int
 
     started = time.perf_counter()
     system = make_system(setting.system, dict(setting.parameters))
-    dataset, reused = ensure_dataset(system, _dataset_config(preset, setting), directory)
+    dataset, reused = ensure_dataset(system, _dataset_config(preset, setting), directory, accept_regenerated=accept_regenerated)
     for name in preset.evaluations:
         evaluation_floor(dataset, Path(directory) / FLOOR_DIRECTORY, integrator=EVALUATIONS[name].integrator)
     record_path = Path(directory) / INTEGRATOR_FILE
@@ -440,7 +441,8 @@ def _run_tasks(
     """Run the datasets and mast deployments in ``tasks`` and each setting's trainings as soon as its
     dataset is ready (``trainings_of``) on ``executor`` with ``workers`` slots
     (:func:`mdann.workers.run_tasks`), showing the trainings' progress. Returns the prepared
-    settings' records and the failure messages; a dataset that cannot be made stops everything."""
+    settings' records and the failure messages; a dataset that cannot be made is a failure of its
+    setting, whose trainings are not started, and the other tasks go on."""
     from tqdm import tqdm
 
     prepared: dict[Setting, dict[str, Any]] = {}
@@ -451,6 +453,9 @@ def _run_tasks(
 
     def on_finish(task: Task, future: concurrent.futures.Future) -> list[TrainingTask]:
         if isinstance(task, PrepareTask):
+            if future.exception() is not None:
+                _record_outcome(future, task.label, failures, say)
+                return []
             record = prepared[task.setting] = future.result()
             say(
                 f"  {task.setting.key}: {'reused' if record['dataset_reused'] else 'generated'}, training integrator "
@@ -539,6 +544,7 @@ def _run_sitting(
     show_bar: bool,
     carried: dict[str, Any],
     cluster: RayCluster | None = None,
+    accept_regenerated: bool = False,
 ) -> tuple[dict[Setting, dict[str, Any]], list[str], int]:
     """One sitting: prepare the datasets, then train, evaluate and deploy on the local pool of
     ``workers`` or on the Ray ``cluster`` (all but the ``carried`` cells); ``trained_models`` are the
@@ -573,7 +579,8 @@ def _run_sitting(
 
         say(f"preparing {len(settings)} dataset(s) in {out / 'data'}")
         prepares = [PrepareTask(s, chosen, str(Layout(out).data(s)), chosen.batch,
-                                min((_rank_of(s, model, names) for model in trained_models[s]), default=0)) for s in settings]
+                                min((_rank_of(s, model, names) for model in trained_models[s]), default=0), accept_regenerated)
+                    for s in settings]
         trained = sum(len(trained_models[s]) - len(kept[s]) for s in settings) * seeds
         if trained:
             each_seed = f" ({seeds} seeds each)" if seeds > 1 else ""
@@ -645,6 +652,7 @@ def reproduce(
     show_bar: bool | None = None,
     command: str | None = None,
     cluster: RayCluster | None = None,
+    accept_regenerated: bool = False,
 ) -> dict[str, Any]:
     """Run (or complete) the experiments with the budget of ``preset_name`` into ``out``; write the
     report, ``results.json`` and the figures; return the results. The tasks run in ``workers`` local
@@ -676,16 +684,16 @@ def reproduce(
         began = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
         try:
             prepared, failures, workers = _run_sitting(
-                names, chosen, settings, trained_models, seeds, out, workers, say, show_bar, carried, cluster
+                names, chosen, settings, trained_models, seeds, out, workers, say, show_bar, carried, cluster, accept_regenerated
             )
         except BaseException as error:  # Ctrl-C, SIGTERM or a crash: the time spent still counts
             failures = [] if isinstance(error, KeyboardInterrupt) else [f"sitting ended by {type(error).__name__}: {error}"]
             _record_sitting(out, state, names, workers, began, time.perf_counter() - started, failures=failures, interrupted=True)
             raise
         _record_sitting(out, state, names, workers, began, time.perf_counter() - started, failures=failures, interrupted=False)
-        results = write_outputs(out, names, _report_context(chosen, seeds, command, state, {s.key: prepared[s] for s in settings}))
+        results = write_outputs(out, names, _report_context(chosen, seeds, command, state, {s.key: prepared[s] for s in settings if s in prepared}))
     if failures:
-        raise MdannError(f"{len(failures)} training(s) failed (report written without them): " + "; ".join(failures))
+        raise MdannError(f"{len(failures)} task(s) failed (report written without them): " + "; ".join(failures))
     return results
 
 

@@ -349,7 +349,7 @@ def failure_status(label: str, failures: list[str]) -> str | None:
 def run_status(layout: Layout, setting: Setting, model: str, steps: int, failures: list[str]) -> str:
     """What a cell without metrics is waiting for, read from its run directory: failed in the last
     recorded sitting, unfinished (at its last logged step), trained but not yet evaluated, or not started."""
-    failed = failure_status(f"{setting.key} · {model}", failures)
+    failed = failure_status(f"{setting.key} · {model}", failures) or failure_status(f"{setting.key} · dataset", failures)
     if failed:
         return failed
     records = history_records(layout.run(setting, model) / "history.jsonl")
