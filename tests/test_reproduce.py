@@ -267,6 +267,20 @@ def test_a_dataset_that_cannot_be_made_fails_its_setting_and_the_others_go_on(tm
     assert results["pending"]["table2"]["node"].startswith("failed in the last sitting: ") and "dataset.json" in results["pending"]["table2"]["node"]
 
 
+def test_the_report_says_which_datasets_were_generated_again_and_how_far_they_lie(tmp_path):
+    from mdann.report import _regeneration_line, regenerated_datasets
+
+    setting = EXPERIMENTS["table2"].settings[0]
+    directory = Layout(tmp_path).data(setting)
+    directory.mkdir(parents=True)
+    (directory / "dataset.json").write_text(json.dumps({"splits": {
+        "train": {"sha256": "a"}, "test": {"sha256": "b", "regenerated": {"sha256": "c", "deviation": 1.2e-5, "beyond_tolerance": 1e-6}}}}))
+    found = regenerated_datasets(Layout(tmp_path), ["table1", "table2"])
+    assert found == {setting.key: {"test": {"deviation": 1.2e-5, "beyond_tolerance": True}}}  # table1's dataset is absent
+    assert f"{setting.key} test 1.2e-05 (beyond the 1e-6 tolerance, accepted)" in _regeneration_line(found)[0]
+    assert _regeneration_line({}) == []
+
+
 def test_pending_mast_deployments_say_why(tmp_path):
     chosen = dataclasses.asdict(preset("quick"))
     (tmp_path / "mast" / "n=5").mkdir(parents=True)

@@ -39,6 +39,32 @@ def evaluation_floors(layout: Layout, names: list[str]) -> dict[str, Any]:
     return {name: entry for name, entry in floors.items() if entry}
 
 
+def regenerated_datasets(layout: Layout, names: list[str]) -> dict[str, dict[str, dict[str, Any]]]:
+    """``{setting: {split: {"deviation", "beyond_tolerance"}}}`` of the datasets whose arrays were
+    generated again with other hashes than their sidecars record (another processor; see
+    :func:`mdann.data.ensure_dataset`): how far the arrays scored on lie from the recorded ones."""
+    found: dict[str, dict[str, dict[str, Any]]] = {}
+    for setting in dict.fromkeys(s for name in names for s in EXPERIMENTS[name].settings):
+        sidecar = _io.read_json_or_none(layout.data(setting) / "dataset.json") or {}
+        for split, entry in sidecar.get("splits", {}).items():
+            again = entry.get("regenerated") if isinstance(entry, dict) else None
+            if isinstance(again, dict) and "deviation" in again:
+                found.setdefault(setting.key, {})[split] = {"deviation": again["deviation"], "beyond_tolerance": "beyond_tolerance" in again}
+    return found
+
+
+def _regeneration_line(regenerated: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
+    if not regenerated:
+        return []
+    cells = "; ".join(
+        f"{key} " + ", ".join(f"{split} {entry['deviation']:.1e}" + (" (beyond the 1e-6 tolerance, accepted)" if entry["beyond_tolerance"] else "")
+                              for split, entry in splits.items())
+        for key, splits in regenerated.items()
+    )
+    return [f"- Ground truth generated again on another processor than the one that recorded it, largest deviation from the "
+            f"recorded arrays, as its sidecar measured it: {cells}. Runs are scored on the arrays present when they were evaluated."]
+
+
 def _wall_time(seconds: float) -> str:
     hours, rest = divmod(round(seconds), 3600)
     return f"{seconds:.0f} s ({hours} h {rest // 60} min)" if hours else f"{seconds:.0f} s"
@@ -105,6 +131,7 @@ def markdown(results: dict[str, Any], names: list[str], context: dict[str, Any],
     for key, record in context["integrators"].items():
         floor = record["floor"]
         lines.append(f"  - {key}: {floor['integrator']} (floor mean {floor['mean']:.1e}, worst window {floor['max']:.1e})")
+    lines += _regeneration_line(results.get("regenerated_datasets", {}))
     lines += [
         f"- Evaluation: every test trajectory rolled out from its true initial state with {E.method} (rtol {short_number(E.rtol)}, "
         f"atol {short_number(E.atol)}) "
@@ -148,6 +175,7 @@ def write_outputs(out: Path, names: list[str], context: dict[str, Any]) -> dict[
         **tables,
         "pending": waiting,
         "evaluation_floor": evaluation_floors(layout, names),
+        "regenerated_datasets": regenerated_datasets(layout, names),
     }
     if carried["cells"]:
         results["carried_from"] = carried["source"]
