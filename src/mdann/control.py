@@ -330,8 +330,9 @@ def _resumed_control(path: Path, config: dict[str, Any], params, initial_states:
     header = read_checkpoint_header(path)
     if header.get("kind") != CONTROL_CHECKPOINT_KIND or header.get("phase") not in PHASES:
         raise MdannError(f"{path} is not the checkpoint of a mast control training")
-    if header.get("config") != config:
-        differing = sorted(key for key in {**config, **header.get("config", {})} if header.get("config", {}).get(key) != config.get(key))
+    recorded = header.get("config") or {}
+    if recorded != config:
+        differing = sorted(key for key in {*config, *recorded} if recorded.get(key) != config.get(key))
         raise MdannError(f"{path} holds a control training with other settings ({', '.join(differing)}); "
                          "remove it to start afresh, or train with its settings to resume it")
     _, params, state = load_checkpoint(path, params, initial_states[header["phase"]])

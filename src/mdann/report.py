@@ -56,8 +56,11 @@ def regenerated_datasets(layout: Layout, names: list[str]) -> dict[str, dict[str
 def _regeneration_line(regenerated: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
     if not regenerated:
         return []
+    from mdann.data import REGENERATION_TOLERANCE
+
+    beyond = f" (beyond the {short_number(REGENERATION_TOLERANCE)} tolerance, accepted)"
     cells = "; ".join(
-        f"{key} " + ", ".join(f"{split} {entry['deviation']:.1e}" + (" (beyond the 1e-6 tolerance, accepted)" if entry["beyond_tolerance"] else "")
+        f"{key} " + ", ".join(f"{split} {entry['deviation']:.1e}" + (beyond if entry["beyond_tolerance"] else "")
                               for split, entry in splits.items())
         for key, splits in regenerated.items()
     )
