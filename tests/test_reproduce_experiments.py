@@ -138,6 +138,50 @@ def test_leaving_the_pool_ends_a_worker_in_the_middle_of_a_task(tmp_path):
     assert len(processes) == 2
 
 
+_INTERRUPTED_POOL = """
+import pathlib, sys, time
+from mdann import workers
+
+
+def draw_a_bar_and_wait(marker):
+    from tqdm import tqdm
+
+    with tqdm(total=1, disable=True):  # as a training in a worker does
+        pathlib.Path(marker).touch()
+        time.sleep(60)
+
+
+draw_a_bar_and_wait = workers.worker_task(draw_a_bar_and_wait)
+
+if __name__ == "__main__":
+    markers = [pathlib.Path(sys.argv[1]) / f"started-{index}" for index in range(2)]
+    try:
+        with workers.worker_pool(2) as pool:
+            for marker in markers:
+                pool.submit(draw_a_bar_and_wait, str(marker))
+            deadline = time.perf_counter() + 60
+            while not all(marker.exists() for marker in markers) and time.perf_counter() < deadline:
+                time.sleep(0.05)
+            raise KeyboardInterrupt
+    except KeyboardInterrupt:
+        print("interrupted", sum(marker.exists() for marker in markers))
+"""
+
+
+def test_workers_stopped_in_a_task_leave_no_semaphore_behind(tmp_path):
+    """Workers stopped in the middle of a task that drew a progress bar leave at once (os._exit); the
+    resource tracker, which reports when the parent has ended, must find no semaphore left behind
+    (it warned of "leaked semaphore objects" at every interrupt of ``mdann reproduce``)."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "interrupted_pool.py"
+    script.write_text(_INTERRUPTED_POOL)
+    ended = subprocess.run([sys.executable, str(script), str(tmp_path)], capture_output=True, text=True, timeout=180)
+    assert ended.stdout.split() == ["interrupted", "2"], ended.stderr  # both workers were inside their task
+    assert "leaked semaphore" not in ended.stderr, ended.stderr
+
+
 def _sleep_in_task(marker: str, seconds: float) -> None:
     import pathlib
     import time

@@ -160,8 +160,22 @@ def _worker_start(started_workers: Any, cores: tuple[int, ...]) -> None:
             started_workers.value += 1
         os.sched_setaffinity(0, {cores[index % len(cores)]})
     runtime.configure()
+    _thread_lock_for_progress_bars()
     signal.signal(signal.SIGTERM, _stop_worker)
     signal.signal(signal.SIGINT, _stop_worker)
+
+
+def _thread_lock_for_progress_bars() -> None:
+    """Give tqdm a thread lock in this worker instead of the process lock it makes by default:
+    that lock is a named semaphore, and a worker stopped by :func:`_stop_worker` leaves without
+    releasing it, so the parent's resource tracker warned of "leaked semaphore objects" at
+    every interrupt. A worker's progress bars are off (its parent shows one), so no other
+    process needs to share the lock."""
+    import threading
+
+    from tqdm import tqdm
+
+    tqdm.set_lock(threading.RLock())
 
 
 _worker_state = {"task_running": False, "stopping": False}
