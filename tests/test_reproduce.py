@@ -267,6 +267,29 @@ def test_a_dataset_that_cannot_be_made_fails_its_setting_and_the_others_go_on(tm
     assert results["pending"]["table2"]["node"].startswith("failed in the last sitting: ") and "dataset.json" in results["pending"]["table2"]["node"]
 
 
+def test_a_sitting_interrupted_after_a_failure_still_records_it(tmp_path):
+    """A task that failed before Ctrl-C (or SIGTERM) is still the sitting's failure, so that the
+    report says why its cell waits instead of "not started"."""
+    from mdann.reproduce import rebuild_report
+
+    setting = EXPERIMENTS["table2"].settings[0]
+    data = tmp_path / "data" / setting.key
+    data.mkdir(parents=True)
+    (data / "dataset.json").write_text("{not json")
+
+    def interrupt_after_the_failure(line: str) -> None:
+        if line.startswith("failed: "):
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        reproduce(["table2", "table1"], "smoke", tmp_path, models=["node"], workers=1, say=interrupt_after_the_failure)
+    (sitting,) = json.loads((tmp_path / "reproduce.json").read_text())["sittings"]
+    assert sitting["interrupted"] is True
+    assert len(sitting["failures"]) == 1 and sitting["failures"][0].startswith(f"{setting.key} · dataset: ")
+    results = rebuild_report(["table1", "table2"], "smoke", tmp_path)
+    assert results["pending"]["table2"]["node"].startswith("failed in the last sitting: ")
+
+
 def test_the_report_says_which_datasets_were_generated_again_and_how_far_they_lie(tmp_path):
     from mdann.report import _regeneration_line, regenerated_datasets
 

@@ -415,6 +415,24 @@ def test_repeated_numerical_faults_stop_the_run_with_the_last_good_state(tiny_da
     for a, b in zip(jax.tree_util.tree_leaves(eqx.filter(build_model(config, dataset), eqx.is_array)),
                     jax.tree_util.tree_leaves(eqx.filter(saved, eqx.is_array))):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # the run has failed for good: the same options do not resume it (only at a learning rate ×2⁻⁹ could
+    # they go on), and its history says why, for the reproduction's report
+    history = (tmp_path / "run" / "history.jsonl").read_text()
+    with pytest.raises(mdann.MdannError, match=f"cannot resume: training stopped: {MAX_FAULTS + 1} non-finite losses .* at step {MAX_FAULTS + 1}"):
+        train(dataset, config, tmp_path / "run", resume=True, report=lambda _: None, progress=False)
+    assert (tmp_path / "run" / "history.jsonl").read_text() == history
+    from mdann.experiments import EXPERIMENTS
+    from mdann.report import failed_trainings
+    from mdann.runs import Layout, stop_reason
+
+    reason = stop_reason(tmp_path / "run" / "history.jsonl")
+    assert reason == f"training stopped: {MAX_FAULTS + 1} non-finite losses or gradients (the last at step {MAX_FAULTS + 1}) " \
+                     f"although the learning rate was lowered to ×{0.5 ** (MAX_FAULTS + 1):g}"
+    layout = Layout(tmp_path / "reproduction")
+    setting = EXPERIMENTS["table1"].settings[0]
+    shutil.copytree(tmp_path / "run", layout.run(setting, "node", 1))
+    assert failed_trainings(layout, ["table1"], seeds=2) == {setting.key: {"node-seed1": reason}}
+    assert failed_trainings(layout, ["table1"], seeds=1) == {}  # seed 1 is not among the reproduction's seeds
 
 
 def test_a_mass_learning_rate_factor_moves_only_the_masses_faster(tiny_datasets, tmp_path):

@@ -13,6 +13,16 @@ DTYPE_NAMES = ("float32", "float64")
 IMPORT_TOLERANCE = 1e-3
 """The largest constraint residual ``|Φ(q)|`` that ``mdann import`` accepts in imported positions (in
 the constraints' own units: m² for the built-in systems' squared distances)."""
+MAX_FAULTS = 8
+"""Non-finite training steps tolerated (each skipped, the learning rate halved) before a run stops.
+A run stopped so has failed: it does not resume with the same options."""
+
+
+def fault_stop_reason(faults: int, last_step: int, lr_scale: float) -> str:
+    """Why a run stopped after more than :data:`MAX_FAULTS` non-finite steps: the training's error
+    and, read back from its history, the report's status of the run."""
+    return (f"training stopped: {faults} non-finite losses or gradients (the last at step {last_step}) although the learning "
+            f"rate was lowered to ×{lr_scale:g}")
 
 
 @dataclasses.dataclass(frozen=True)

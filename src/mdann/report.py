@@ -11,7 +11,7 @@ from typing import Any
 from mdann import _io, claims
 from mdann.config import short_number, training_defaults
 from mdann.experiments import EXPERIMENTS
-from mdann.runs import Layout, read_carried
+from mdann.runs import Layout, read_carried, stop_reason
 
 
 def collect(layout: Layout, names: list[str], carried: dict[str, Any] | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -51,6 +51,29 @@ def regenerated_datasets(layout: Layout, names: list[str]) -> dict[str, dict[str
             if isinstance(again, dict) and "deviation" in again:
                 found.setdefault(setting.key, {})[split] = {"deviation": again["deviation"], "beyond_tolerance": "beyond_tolerance" in again}
     return found
+
+
+def failed_trainings(layout: Layout, names: list[str], seeds: int) -> dict[str, dict[str, str]]:
+    """``{setting: {run: reason}}`` of the trainings of every seed that numerical faults stopped for
+    good (:func:`mdann.runs.stop_reason`): their cells report the seeds that did train."""
+    found: dict[str, dict[str, str]] = {}
+    for name in names:
+        for setting in EXPERIMENTS[name].settings:
+            for method in EXPERIMENTS[name].reported_methods():
+                for seed in range(seeds):
+                    run = layout.run(setting, method, seed)
+                    reason = stop_reason(run / "history.jsonl")
+                    if reason is not None:
+                        found.setdefault(setting.key, {})[run.name] = reason
+    return found
+
+
+def _failed_trainings_line(failed: dict[str, dict[str, str]]) -> list[str]:
+    if not failed:
+        return []
+    cells = "; ".join(f"{key} {run} ({reason})" for key, runs in failed.items() for run, reason in runs.items())
+    return [f"- Trainings that failed: {cells}. A failed training does not resume with the same options; the across-seed "
+            "summaries count the seeds that trained."]
 
 
 def _regeneration_line(regenerated: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
@@ -135,6 +158,7 @@ def markdown(results: dict[str, Any], names: list[str], context: dict[str, Any],
         floor = record["floor"]
         lines.append(f"  - {key}: {floor['integrator']} (floor mean {floor['mean']:.1e}, worst window {floor['max']:.1e})")
     lines += _regeneration_line(results.get("regenerated_datasets", {}))
+    lines += _failed_trainings_line(results.get("failed_trainings", {}))
     lines += [
         f"- Evaluation: every test trajectory rolled out from its true initial state with {E.method} (rtol {short_number(E.rtol)}, "
         f"atol {short_number(E.atol)}) "
@@ -179,6 +203,7 @@ def write_outputs(out: Path, names: list[str], context: dict[str, Any]) -> dict[
         "pending": waiting,
         "evaluation_floor": evaluation_floors(layout, names),
         "regenerated_datasets": regenerated_datasets(layout, names),
+        "failed_trainings": failed_trainings(layout, names, context["seeds"]),
     }
     if carried["cells"]:
         results["carried_from"] = carried["source"]

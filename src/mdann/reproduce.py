@@ -437,11 +437,13 @@ def _run_tasks(
     workers: int,
     say: Callable[[str], None],
     show_bar: bool,
-) -> tuple[dict[Setting, dict[str, Any]], list[str]]:
+    failures: list[str],
+) -> dict[Setting, dict[str, Any]]:
     """Run the datasets and mast deployments in ``tasks`` and each setting's trainings as soon as its
     dataset is ready (``trainings_of``) on ``executor`` with ``workers`` slots
     (:func:`mdann.workers.run_tasks`), showing the trainings' progress. Returns the prepared
-    settings' records and the failure messages; a dataset that cannot be made is a failure of its
+    settings' records; each failure message is appended to ``failures`` as it happens (so that a
+    sitting interrupted later still records it). A dataset that cannot be made is a failure of its
     setting, whose trainings are not started, and the other tasks go on."""
     from tqdm import tqdm
 
@@ -449,7 +451,6 @@ def _run_tasks(
     trainings: list[TrainingTask] = []
     initial: dict[TrainingTask, int] = {}
     finished: set[TrainingTask] = set()
-    failures: list[str] = []
 
     def on_finish(task: Task, future: concurrent.futures.Future) -> list[TrainingTask]:
         if isinstance(task, PrepareTask):
@@ -487,7 +488,7 @@ def _run_tasks(
             bar.set_postfix_str(f"{status}; ETA {_format_seconds(eta) if eta is not None else '…'}", refresh=True)
 
         run_tasks(executor, tasks, workers, on_finish, tick=show_progress)
-    return prepared, failures
+    return prepared
 
 
 def _mast_tasks(chosen: Preset, out: Path, rank: int) -> list[MastTask]:
@@ -545,11 +546,13 @@ def _run_sitting(
     carried: dict[str, Any],
     cluster: RayCluster | None = None,
     accept_regenerated: bool = False,
-) -> tuple[dict[Setting, dict[str, Any]], list[str], int]:
+    *,
+    failures: list[str],
+) -> tuple[dict[Setting, dict[str, Any]], int]:
     """One sitting: prepare the datasets, then train, evaluate and deploy on the local pool of
     ``workers`` or on the Ray ``cluster`` (all but the ``carried`` cells); ``trained_models`` are the
-    methods each setting trains. Returns the prepared settings' records, the failures and the number
-    of tasks run at once."""
+    methods each setting trains. Returns the prepared settings' records and the number of tasks run
+    at once; the failures are appended to ``failures`` as they happen."""
     # a carried entry summarizes one seed's training: a reproduction with several seeds trains every one
     kept = {setting: carried_models(carried, out, setting, trained_models[setting]) if seeds == 1 else [] for setting in settings}
     for setting, models in kept.items():
@@ -589,7 +592,7 @@ def _run_sitting(
         masts = _mast_tasks(chosen, out, deploying[0]) if deploying else []
         if masts:
             say(f"deploying the scissor mast: {', '.join(task.label for task in masts)}")
-        return (*_run_tasks(executor, [*prepares, *masts], trainings_of, slots, say, show_bar), slots)
+        return _run_tasks(executor, [*prepares, *masts], trainings_of, slots, say, show_bar, failures), slots
 
 
 def _record_sitting(
@@ -682,12 +685,14 @@ def reproduce(
         state = _read_state(out, chosen, seeds, add_seeds=True)
         trained_models = {setting: _methods_of(setting, names, models) for setting in settings}
         began = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
+        failures: list[str] = []
         try:
-            prepared, failures, workers = _run_sitting(
-                names, chosen, settings, trained_models, seeds, out, workers, say, show_bar, carried, cluster, accept_regenerated
+            prepared, workers = _run_sitting(
+                names, chosen, settings, trained_models, seeds, out, workers, say, show_bar, carried, cluster, accept_regenerated, failures=failures
             )
-        except BaseException as error:  # Ctrl-C, SIGTERM or a crash: the time spent still counts
-            failures = [] if isinstance(error, KeyboardInterrupt) else [f"sitting ended by {type(error).__name__}: {error}"]
+        except BaseException as error:  # Ctrl-C, SIGTERM or a crash: the time spent and the failures so far still count
+            if not isinstance(error, KeyboardInterrupt):
+                failures.append(f"sitting ended by {type(error).__name__}: {error}")
             _record_sitting(out, state, names, workers, began, time.perf_counter() - started, failures=failures, interrupted=True)
             raise
         _record_sitting(out, state, names, workers, began, time.perf_counter() - started, failures=failures, interrupted=False)

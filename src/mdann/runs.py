@@ -346,9 +346,29 @@ def failure_status(label: str, failures: list[str]) -> str | None:
     return None
 
 
+def stop_reason(history: Path) -> str | None:
+    """Why a training failed for good, when the last line of its history is the non-finite event that
+    made it stop (more than :data:`mdann.config.MAX_FAULTS` faults; such a run does not resume). None
+    for a run that is going on, was interrupted or finished."""
+    from mdann.config import MAX_FAULTS, fault_stop_reason
+
+    try:
+        lines = history.read_text().splitlines()
+        record = json.loads(lines[-1]) if lines else None
+        if isinstance(record, dict) and record.get("event") == "non-finite" and int(record["faults"]) > MAX_FAULTS:
+            return fault_stop_reason(int(record["faults"]), int(record["last_fault_step"]), float(record["lr_scale"]))
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    return None
+
+
 def run_status(layout: Layout, setting: Setting, model: str, steps: int, failures: list[str]) -> str:
-    """What a cell without metrics is waiting for, read from its run directory: failed in the last
-    recorded sitting, unfinished (at its last logged step), trained but not yet evaluated, or not started."""
+    """What a cell without metrics is waiting for, read from its run directory: failed for good
+    (stopped by numerical faults, in whichever sitting), failed in the last recorded sitting,
+    unfinished (at its last logged step), trained but not yet evaluated, or not started."""
+    stopped = stop_reason(layout.run(setting, model) / "history.jsonl")
+    if stopped:
+        return f"failed: {stopped[:120]}"
     failed = failure_status(f"{setting.key} · {model}", failures) or failure_status(f"{setting.key} · dataset", failures)
     if failed:
         return failed

@@ -44,7 +44,7 @@ from mdann.checkpoint import (
     save_checkpoint,
     unstack_models,
 )
-from mdann.config import Stage, TrainConfig, parse_schedule
+from mdann.config import MAX_FAULTS, Stage, TrainConfig, fault_stop_reason, parse_schedule
 from mdann.data import Dataset
 from mdann.errors import ConfigurationError, MdannError
 from mdann.models import (
@@ -69,7 +69,6 @@ from mdann.windows import (
 
 HISTORY = "history.jsonl"
 BOOKKEEPING = ("checkpoint_every", "log_every")  # options that do not change the numbers; free on resume
-MAX_FAULTS = 8  # non-finite steps tolerated (each skipped, learning rate halved) before a run stops
 
 
 # --------------------------------------------------------------------------------------------------
@@ -349,6 +348,10 @@ class Guard(eqx.Module):
     def to_json(self) -> dict[str, Any]:
         return {name: np.asarray(getattr(self, name)).tolist() for name in ("lr_scale", "faults", "last_fault")}
 
+    def summary(self) -> tuple[int, int, float]:
+        """The most faults of any seed, the step after the last one and the lowest learning-rate factor."""
+        return int(np.max(np.asarray(self.faults))), int(np.max(np.asarray(self.last_fault))) + 1, float(np.min(np.asarray(self.lr_scale)))
+
     @staticmethod
     def from_json(record: dict[str, Any] | None, seeds: int, dtype) -> Guard:
         if record is None:  # checkpoints written before the guard existed
@@ -427,6 +430,18 @@ def _resume_state(config: TrainConfig, dataset: Dataset, checkpoint_path: Path, 
     header, model, opt_state = load_checkpoint(checkpoint_path, model, opt_state)
     guard = Guard.from_json(header.get("guard"), config.seeds, DTYPES[config.dtype])
     return model, opt_state, guard, Integrator.from_json(header["integrator"]), header["integrator_floor"], header["step"]
+
+
+def _stop_for_faults(step: int, guard: Guard, checkpoint_path: Path, *, resuming: bool = False) -> typing.NoReturn:
+    """End a run that had more than :data:`MAX_FAULTS` non-finite steps. Its history ends with the
+    non-finite event that made it stop (:func:`mdann.runs.stop_reason` reads it from there). Such a run
+    has failed: resuming it with the same options is refused, as it could only go on at a learning
+    rate that no other run had."""
+    reason = fault_stop_reason(*guard.summary())
+    remedy = "train again in a new run with a lower --lr, a finer --integrator or --dtype float64"
+    if resuming:
+        raise MdannError(f"{checkpoint_path.parent} cannot resume: {reason} at step {step}; {remedy}")
+    raise MdannError(f"{reason}; {remedy} (the last good state is checkpointed in {checkpoint_path})")
 
 
 def _finite_or_none(value: float) -> float | None:
@@ -532,6 +547,8 @@ def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: b
     if resume:
         model, opt_state, guard, integrator, floor, start = _resume_state(config, dataset, checkpoint_path, model, opt_state)
         params, static = eqx.partition(model, trainable_mask(model))
+        if guard.summary()[0] > MAX_FAULTS:
+            _stop_for_faults(start, guard, checkpoint_path, resuming=True)
         report(f"resuming {config.model} from step {start} of {config.steps}")
     elif integrator is not None:
         integrator, floor = integrator
@@ -570,20 +587,14 @@ def _train_locked(dataset: Dataset, config: TrainConfig, out: Path, *, resume: b
     def fault_check(done: int, state: TrainState, reported: int, history) -> int:
         """Log new numerical faults into ``history``; stop the run (``state``, the last good one,
         checkpointed) after too many."""
-        guard = state.guard
-        faults = int(np.max(np.asarray(guard.faults)))
-        last, scale = int(np.max(np.asarray(guard.last_fault))) + 1, float(np.min(np.asarray(guard.lr_scale)))
+        faults, last, scale = state.guard.summary()
         if faults > reported:
             report(f"non-finite loss or gradient at step {last}: step skipped, learning rate lowered to ×{scale:g} ({faults} so far)")
             history.write(json.dumps({"step": done, "event": "non-finite", "faults": faults, "last_fault_step": last, "lr_scale": scale}) + "\n")
             history.flush()
         if faults > MAX_FAULTS:
             checkpoint(*state)
-            raise MdannError(
-                f"training stopped: {faults} non-finite losses or gradients (the last at step {last}) although the learning "
-                f"rate was lowered to ×{scale:g}; lower --lr, choose a finer --integrator or --dtype float64 "
-                f"(the last good state is checkpointed in {checkpoint_path})"
-            )
+            _stop_for_faults(done, state.guard, checkpoint_path)
         return faults
 
     from tqdm import tqdm
