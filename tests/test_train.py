@@ -418,7 +418,7 @@ def test_repeated_numerical_faults_stop_the_run_with_the_last_good_state(tiny_da
     # the run has failed for good: the same options do not resume it (only at a learning rate ×2⁻⁹ could
     # they go on), and its history says why, for the reproduction's report
     history = (tmp_path / "run" / "history.jsonl").read_text()
-    with pytest.raises(mdann.MdannError, match=f"cannot resume: training stopped: {MAX_FAULTS + 1} non-finite losses .* at step {MAX_FAULTS + 1}"):
+    with pytest.raises(mdann.MdannError, match=f"cannot resume, it failed at step {MAX_FAULTS + 1}: training stopped: {MAX_FAULTS + 1} non-finite losses"):
         train(dataset, config, tmp_path / "run", resume=True, report=lambda _: None, progress=False)
     assert (tmp_path / "run" / "history.jsonl").read_text() == history
     from mdann.experiments import EXPERIMENTS

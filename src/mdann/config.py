@@ -13,6 +13,7 @@ DTYPE_NAMES = ("float32", "float64")
 IMPORT_TOLERANCE = 1e-3
 """The largest constraint residual ``|Φ(q)|`` that ``mdann import`` accepts in imported positions (in
 the constraints' own units: m² for the built-in systems' squared distances)."""
+
 MAX_FAULTS = 8
 """Non-finite training steps tolerated (each skipped, the learning rate halved) before a run stops.
 A run stopped so has failed: it does not resume with the same options."""

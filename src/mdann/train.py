@@ -349,7 +349,8 @@ class Guard(eqx.Module):
         return {name: np.asarray(getattr(self, name)).tolist() for name in ("lr_scale", "faults", "last_fault")}
 
     def summary(self) -> tuple[int, int, float]:
-        """The most faults of any seed, the step after the last one and the lowest learning-rate factor."""
+        """The most faults of any seed, the last one's step (counted from 1, as the history counts steps)
+        and the lowest learning-rate factor."""
         return int(np.max(np.asarray(self.faults))), int(np.max(np.asarray(self.last_fault))) + 1, float(np.min(np.asarray(self.lr_scale)))
 
     @staticmethod
@@ -440,7 +441,7 @@ def _stop_for_faults(step: int, guard: Guard, checkpoint_path: Path, *, resuming
     reason = fault_stop_reason(*guard.summary())
     remedy = "train again in a new run with a lower --lr, a finer --integrator or --dtype float64"
     if resuming:
-        raise MdannError(f"{checkpoint_path.parent} cannot resume: {reason} at step {step}; {remedy}")
+        raise MdannError(f"{checkpoint_path.parent} cannot resume, it failed at step {step}: {reason}; {remedy}")
     raise MdannError(f"{reason}; {remedy} (the last good state is checkpointed in {checkpoint_path})")
 
 
