@@ -5,6 +5,7 @@ assembles them with the protocol, the sittings and the notes."""
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 from typing import Any
 
@@ -57,14 +58,12 @@ def failed_trainings(layout: Layout, names: list[str], seeds: int) -> dict[str, 
     """``{setting: {run: reason}}`` of the trainings of every seed that numerical faults stopped for
     good (:func:`mdann.runs.stop_reason`): their cells report the seeds that did train."""
     found: dict[str, dict[str, str]] = {}
-    for name in names:
-        for setting in EXPERIMENTS[name].settings:
-            for method in EXPERIMENTS[name].reported_methods():
-                for seed in range(seeds):
-                    run = layout.run(setting, method, seed)
-                    reason = stop_reason(run / "history.jsonl")
-                    if reason is not None:
-                        found.setdefault(setting.key, {})[run.name] = reason
+    cells = dict.fromkeys((s, m) for name in names for s in EXPERIMENTS[name].settings for m in EXPERIMENTS[name].reported_methods())
+    for (setting, method), seed in itertools.product(cells, range(seeds)):  # a setting shared by experiments is read once
+        run = layout.run(setting, method, seed)
+        reason = stop_reason(run / "history.jsonl")
+        if reason is not None:
+            found.setdefault(setting.key, {})[run.name] = reason
     return found
 
 
