@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import json
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -79,23 +77,7 @@ def test_a_paired_comparison_matches_its_definition():
     assert paired_comparison([], []) is None
 
 
-def _write_metrics(run, mse_e: list[float], mse_q: list[float] | None = None) -> list[float]:
-    """A run directory evaluated with these per-trajectory errors (``mse_q`` defaults to ``mse_e``)."""
-    mse_q = mse_e if mse_q is None else mse_q
-    run.mkdir(parents=True)
-
-    def stat(errors):
-        return {"mean": float(np.mean(errors)), "std": float(np.std(errors))}
-
-    metrics = {"model": "mdann", "system": "double-pendulum", "integrator": "dopri5", "n_trajectories": len(mse_e),
-               "mse_q": stat(mse_q), "mse_e": stat(mse_e), "mse_q_5s": stat(mse_q), "mse_e_5s": stat(mse_e),
-               "max_constraint_violation": 0.0, "fallback_rollouts": 0, "failed_rollouts": 0,
-               "per_trajectory": {"mse_q": mse_q, "mse_e": mse_e}}
-    run.joinpath("metrics.json").write_text(json.dumps(metrics))
-    return mse_e
-
-
-def test_the_ablation_collects_paired_differences_over_the_seeds_both_arms_have(tmp_path):
+def test_the_ablation_collects_paired_differences_over_the_seeds_both_arms_have(tmp_path, write_metrics):
     layout = Layout(tmp_path)
     experiment = EXPERIMENTS["ablation"]
     setting = experiment.settings[1]
@@ -103,7 +85,7 @@ def test_the_ablation_collects_paired_differences_over_the_seeds_both_arms_have(
     values = {}
     for method, seeds in (("mdann", (0, 1)), ("mdann-single-scale", (0, 1, 2)), ("mdann-global", (0,))):
         for seed in seeds:
-            values[method, seed] = _write_metrics(layout.run(setting, method, seed), list(10 ** rng.normal(size=5)))
+            values[method, seed] = write_metrics(layout.run(setting, method, seed), list(10 ** rng.normal(size=5)))
     table, pairs = experiment.collect(layout, None)
     rows = {(r["first"], r["second"], r["metric"]): r for r in table["paired"][setting.key]}
     scale = rows["mdann", "mdann-single-scale", "mse_e"]
@@ -124,7 +106,7 @@ def test_the_ablation_collects_paired_differences_over_the_seeds_both_arms_have(
     assert (layout.figures / "ablation_paired.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_mdann_is_compared_with_each_baseline_by_paired_differences_in_the_tables_and_the_sweep(tmp_path):
+def test_mdann_is_compared_with_each_baseline_by_paired_differences_in_the_tables_and_the_sweep(tmp_path, write_metrics):
     """Table 2's and the sweep's MDANN entries carry its paired comparison with each baseline evaluated
     beside it (scipy's Wilcoxon test of the log ratios, computed here directly), and the claims table
     judges "MDANN outperforms every baseline" by them: reproduced with two seeds where MDANN is lower
@@ -139,7 +121,7 @@ def test_mdann_is_compared_with_each_baseline_by_paired_differences_in_the_table
     for method, seeds, scale in (("mdann", (0, 1), 1.0), ("clnn", (0, 1), 10.0), ("node", (0,), 100.0)):
         for seed in seeds:
             energy, position = (list(scale * 10 ** rng.normal(size=12)) for _ in range(2))
-            values[method, seed] = (_write_metrics(layout.run(setting, method, seed), energy, position), position)
+            values[method, seed] = (write_metrics(layout.run(setting, method, seed), energy, position), position)
     results, _ = collect(layout, ["table2", "stiffness"])
     rows = {(r["second"], r["metric"]): r for r in results["table2"]["mdann"]["paired"]}
     assert set(rows) == {("clnn", "mse_e"), ("clnn", "mse_q"), ("node", "mse_e"), ("node", "mse_q")}
@@ -165,10 +147,10 @@ def test_mdann_is_compared_with_each_baseline_by_paired_differences_in_the_table
     layout = Layout(tmp_path / "tie")  # CLNN twice and half MDANN's errors by turns: a median ratio of exactly 1
     for seed in (0, 1):
         energy, position = values["mdann", seed]
-        _write_metrics(layout.run(setting, "mdann", seed), energy, position)
+        write_metrics(layout.run(setting, "mdann", seed), energy, position)
         turns = np.resize([2.0, 0.5], len(energy))
-        _write_metrics(layout.run(setting, "clnn", seed), list(turns * energy), list(turns * position))
-        _write_metrics(layout.run(setting, "node", seed), list(100 * np.asarray(energy)), list(100 * np.asarray(position)))
+        write_metrics(layout.run(setting, "clnn", seed), list(turns * energy), list(turns * position))
+        write_metrics(layout.run(setting, "node", seed), list(100 * np.asarray(energy)), list(100 * np.asarray(position)))
     results, _ = collect(layout, ["table2", "stiffness"])
     rows = {(r["second"], r["metric"]): r for r in results["stiffness"]["mdann"]["100"]["paired"]}
     assert rows["clnn", "mse_e"]["median_ratio"] == pytest.approx(1.0) and rows["node", "mse_q"]["median_ratio"] == pytest.approx(0.01)

@@ -88,3 +88,34 @@ def test_the_angular_experiment_sets_each_baseline_beside_its_cartesian_form():
     assert "| coupled-pendulum | NODE | not started |" in text
     console = experiment.console({"angular": table})
     assert console[0].startswith("setting") and "NODE, angular" in console[1] and "1.00e-02" in console[1]  # the CLI prints the title
+
+
+def test_each_angular_baseline_is_compared_with_its_cartesian_form_by_paired_differences(tmp_path, write_metrics):
+    """An angular method's entry carries its paired comparison with the Cartesian form over the seeds both
+    have (scipy's Wilcoxon test of the log ratios, computed here directly); the report shows it with the
+    across-seed means, and a method evaluated in one coordinate only has none."""
+    from scipy.stats import wilcoxon
+
+    from mdann.runs import Layout
+
+    layout = Layout(tmp_path)
+    experiment = EXPERIMENTS["angular"]
+    setting = experiment.settings[1]
+    rng = np.random.default_rng(5)
+    values = {}
+    for method, seeds, scale in (("node", (0, 1, 2), 10.0), ("node-angular", (0, 1), 1.0), ("mechanics-nn", (0,), 1.0)):
+        for seed in seeds:
+            values[method, seed] = write_metrics(layout.run(setting, method, seed), list(scale * 10 ** rng.normal(size=6)))
+    table, _ = experiment.collect(layout, None)
+    rows = {row["metric"]: row for row in table[setting.key]["node-angular"]["paired"]}
+    assert set(rows) == {"mse_e", "mse_q"} and rows["mse_e"]["seeds"] == [0, 1] and rows["mse_e"]["pairs"] == 12
+    log_ratio = np.log10(np.concatenate([values["node-angular", s] for s in (0, 1)]) / np.concatenate([values["node", s] for s in (0, 1)]))
+    assert rows["mse_e"]["p_value"] == pytest.approx(wilcoxon(log_ratio).pvalue)
+    assert rows["mse_e"]["median_ratio"] == pytest.approx(10 ** np.median(log_ratio))
+    assert "paired" not in table[setting.key]["node"] and "paired" not in table[setting.key]["mechanics-nn"]
+    text = "\n".join(experiment.markdown(table, [], 3, {}, {}, None))
+    assert f"| {setting.key} | NODE on angles against NODE | MSE_E | 2 | 12 | {rows['mse_e']['median_ratio']:.3g} |" in text
+    node = table[setting.key]["node"]["mse_e_across_seeds"]
+    assert f"| {setting.key} | NODE | 0, 1, 2 | " in text and f"{node['mean']:.3e} ± {node['std']:.2e}" in text
+    assert np.isclose(node["mean"], np.mean([np.mean(values["node", s]) for s in range(3)]))
+    assert len(experiment.console({"angular": table})) == 1 + 3  # a header and one line per method, "paired" is not one

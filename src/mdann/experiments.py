@@ -797,6 +797,10 @@ class AblationGrid(AbstractExperiment):
         return lines
 
 
+ANGULAR_COMPARISONS = (("node-angular", "node", "NODE on angles against NODE"),
+                       ("mechanics-nn-angular", "mechanics-nn", "MechanicsNN on angles against MechanicsNN"))
+
+
 @dataclasses.dataclass(frozen=True)
 class CoordinateComparison(AbstractExperiment):
     """The unconstrained baselines on the Cartesian state (the paper's setting) beside the same
@@ -814,12 +818,19 @@ class CoordinateComparison(AbstractExperiment):
         return self.settings_
 
     def collect(self, layout, carried):
+        """Each method's entry by setting; an angular method's entry also carries its paired comparison
+        with the same network on the Cartesian state (``paired``), over the seeds both have evaluated."""
         table: dict[str, Any] = {}
         for setting in self.settings:
             for method in self.methods:
                 entry = run_entry(layout, setting, method, carried)
                 if entry is not None:
                     table.setdefault(setting.key, {})[method] = entry
+            for comparison in ANGULAR_COMPARISONS:
+                entry = table.get(setting.key, {}).get(comparison[0])
+                rows, _ = paired_rows(layout, setting, (comparison,)) if entry is not None else ([], None)
+                if rows:
+                    entry["paired"] = rows
         return table, None
 
     def floor(self, layout):
@@ -849,6 +860,27 @@ class CoordinateComparison(AbstractExperiment):
                     f"| {_value(entry.get('tight', {}).get('mse_e'))} | {'—' if violation is None else f'{violation:.1e}'} "
                     f"| {entry.get('fallback_rollouts', 0)} / {entry.get('failed_rollouts', 0)} |"
                 )
+        lines.append("")
+        if seeds > 1:
+            lines += self._across_seeds_markdown(table, seeds)
+        paired = {key: rows for key, by_method in table.items() if (rows := [r for m in self.methods for r in by_method.get(m, {}).get("paired", [])])}
+        lines += [PAIRED_NOTE, "", *_paired_markdown(paired, "setting")]
+        if not paired:
+            lines.append("| — | no method evaluated on both coordinates yet | | | | | | |")
+        return lines + [""]
+
+    def _across_seeds_markdown(self, table: dict[str, Any], seeds: int) -> list[str]:
+        """Each cell's mean ± std over its evaluated seeds of the seeds' means over test trajectories."""
+        lines = [f"Across seeds (mean ± std over the seeds evaluated so far, of {seeds}, of each seed's mean over the test "
+                 "trajectories, by the protocol's solver):", "",
+                 "| setting | method | seeds | MSE_q | MSE_E | MSE_q first 5 s | MSE_E first 5 s |", "|---|---|---|---|---|---|---|"]
+        rows = [(setting.key, method, entry) for setting in self.settings for method in self.methods
+                if "mse_q_across_seeds" in (entry := table.get(setting.key, {}).get(method, {}))]
+        for key, method, entry in rows:
+            lines.append(f"| {key} | {LABELS[method]} | {', '.join(str(seed) for seed in entry.get('seeds', []))} | "
+                         + " | ".join(_value(entry.get(f"{k}_across_seeds")) for k in ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s")) + " |")
+        if not rows:
+            lines.append("| — | no method has two or more seeds evaluated yet | | | | | |")
         return lines + [""]
 
     def console(self, results):
