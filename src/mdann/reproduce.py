@@ -50,17 +50,21 @@ from mdann.ray_executor import RayCluster, RayExecutor
 from mdann.workers import rebased, run_tasks, worker_pool, worker_task
 
 
-# Seconds per training step at batch 200, measured (benchmarks/RESULTS.md); used only to order the
-# trainings (longest first) and to estimate the remaining time.
+# Seconds per training step at batch 200: medians over whole trainings of the paper preset's three-seed
+# run (results/paper/runs/*/history.jsonl, 2026-12-17/18, two trainings at once on the 2 cores of that run's
+# two machines, one about 2x slower per step than the other; see the README's presets table). The double
+# pendulum's are at m2 = 100; its adaptive training solver takes more steps as a model stiffens, so they
+# are 3.5-7x the first steps timed in benchmarks/RESULTS.md, and MDANN at m2 = 200 took 1.5-1.8x its
+# figure here. Used only to order the trainings (longest first) and to estimate the remaining time.
 _STEP_SECONDS = {
-    ("coupled-pendulum", "node"): 0.040,  # RK4 steps as a scan (2026-12-16; before: 0.047, 0.076, 0.097, 0.48)
-    ("coupled-pendulum", "mechanics-nn"): 0.078,
+    ("coupled-pendulum", "node"): 0.037,
+    ("coupled-pendulum", "mechanics-nn"): 0.063,
     ("coupled-pendulum", "clnn"): 0.070,
-    ("coupled-pendulum", "mdann"): 0.28,
-    ("double-pendulum", "node"): 0.055,
-    ("double-pendulum", "mechanics-nn"): 0.078,
-    ("double-pendulum", "clnn"): 0.36,
-    ("double-pendulum", "mdann"): 0.89,
+    ("coupled-pendulum", "mdann"): 0.48,
+    ("double-pendulum", "node"): 0.49,
+    ("double-pendulum", "mechanics-nn"): 0.33,
+    ("double-pendulum", "clnn"): 0.86,
+    ("double-pendulum", "mdann"): 0.87,
 }
 _DATASET_SECONDS = 1e9  # a dataset's estimate: it goes before every training, which waits for it
 
