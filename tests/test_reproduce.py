@@ -400,8 +400,9 @@ def test_datasets_go_first_but_not_to_a_second_worker_of_their_kind():
 
 def test_the_experiments_named_first_are_completed_first_whatever_their_cost():
     """Table 1's trainings (rank 0) all go before the sweep's, the longer MDANN runs on the double
-    pendulum included; within a rank the longest goes first. The ranks come from the order named."""
-    from mdann.reproduce import _rank_of
+    pendulum included, and the sweep's masses go in order; within a rank the longest goes first. The
+    ranks come from the order named, then each experiment's order of settings."""
+    from mdann.reproduce import _mast_rank, _rank_of
 
     chosen = preset("paper")
     names = ["table1", "stiffness", "ablation"]
@@ -409,14 +410,16 @@ def test_the_experiments_named_first_are_completed_first_whatever_their_cost():
     tasks = [TrainingTask(table1, model, "", "", chosen.steps, chosen.batch, 0, RK4(1), rank=_rank_of(table1, model, names))
              for model in MODEL_ORDER]
     tasks += [dataclasses.replace(task, rank=_rank_of(task.setting, task.model, names)) for task in _sweep_tasks("paper")]
-    assert {task.rank for task in tasks} == {0, 1}
+    assert {task.rank for task in tasks} == {0, 1, 2, 3, 4}
     queue = TaskQueue(tasks, slots=2)
     handed = [queue.take(slot) for _ in range(len(tasks) // 2) for slot in (0, 1)]
-    assert [task.setting for task in handed[:4]] == [table1] * 4
-    assert handed[0].model == "mdann" and handed[4].model == "mdann"  # the longest of each rank first
+    masses = EXPERIMENTS["stiffness"].settings
+    assert [task.setting for task in handed] == [table1] * 4 + [mass for mass in masses for _ in MODEL_ORDER]
+    assert all(handed[index].model == "mdann" for index in range(0, len(handed), 4))  # the longest of each rank first
     m2_100 = EXPERIMENTS["table2"].settings[0]
-    assert _rank_of(m2_100, "mdann", names) == 1 and _rank_of(m2_100, "mdann-single-scale", names) == 2
-    assert _rank_of(m2_100, "mdann", ["ablation", "table2"]) == 0
+    assert _rank_of(m2_100, "mdann", names) == 1 and _rank_of(m2_100, "mdann-single-scale", names) == 1 + len(masses) + 1
+    assert _rank_of(m2_100, "mdann", ["ablation", "table2"]) == 1  # the ablation's second setting
+    assert _mast_rank(["table1", "table3", "stiffness"]) == 1 and _mast_rank(["stiffness", "table3"]) == len(masses)
 
 
 def test_long_trainings_run_side_by_side():

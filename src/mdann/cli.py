@@ -246,7 +246,7 @@ def build_parser() -> argparse.ArgumentParser:
             "report.md, results.json, figures/. Run the same command again to resume an interrupted reproduction."
         ),
     )
-    reproduce.add_argument("experiment", metavar="EXPERIMENT", nargs="+", help=f"one or more of: {', '.join((*EXPERIMENTS, 'all'))}; trained in the order named (an experiment's trainings all start before the next one's)")
+    reproduce.add_argument("experiment", metavar="EXPERIMENT", nargs="+", help=f"one or more of: {', '.join((*EXPERIMENTS, 'all'))}; trained in the order named (an experiment's trainings all start before the next one's, its settings in order)")
     reproduce.add_argument(
         "--preset", default="quick", metavar="PRESET",
         help="; ".join(f"{p.name}: {p.description}" for p in PRESETS.values()) + " (default quick)",

@@ -83,7 +83,7 @@ class TrainingTask:
     batch: int
     seed: int  # the training's seed: a reproduction with --seeds K trains seeds 0 … K−1 as separate tasks
     integrator: Integrator
-    rank: int = 0  # the first experiment named that reports it, counted from 0: an earlier one's trainings start first
+    rank: int = 0  # the place (experiment and setting, see _rank_of) of the first that reports it: an earlier one's trainings start first
     evaluations: tuple[str, ...] = ("spec",)  # names of metrics.EVALUATIONS
     floor: tuple[tuple[str, Any], ...] = ()  # the integrator's floor (its items), measured when the dataset was prepared
     recorded_run: str | None = None  # the run's path in its metrics when the task was moved (see `moved`)
@@ -291,7 +291,7 @@ class MastTask:
     control_steps: tuple[int, int]
     path: str  # the deployment summary (JSON)
     figures: str  # the directory of the report's figures
-    rank: int = 0  # the first experiment named that deploys the mast (see TrainingTask.rank)
+    rank: int = 0  # the place of the first experiment named that deploys the mast (see _mast_rank)
 
     @property
     def label(self) -> str:
@@ -502,11 +502,24 @@ def _mast_tasks(chosen: Preset, out: Path, rank: int) -> list[MastTask]:
     ]
 
 
+def _places(names: list[str]) -> list[tuple[str, Setting | None]]:
+    """Each experiment of ``names`` with each of its settings, in the order they are completed: the
+    experiments as named, each one's settings as it lists them (one place for the mast, which has none)."""
+    return [(name, setting) for name in names for setting in (EXPERIMENTS[name].settings or (None,))]
+
+
 def _rank_of(setting: Setting, method: str, names: list[str]) -> int:
-    """The index in ``names`` of the first experiment that reports ``method`` on ``setting``: the
-    experiments named first are completed first, so that each table is whole as early as it can be."""
-    return next(index for index, name in enumerate(names)
-                if setting in EXPERIMENTS[name].settings and method in EXPERIMENTS[name].reported_methods())
+    """The index in :func:`_places` of the first experiment and setting that report ``method`` on
+    ``setting``: the experiments named first are completed first, and within one its settings in order,
+    so that each table, and each row of a sweep or the ablation, is whole as early as it can be (a
+    reproduction spans many sittings, and its report is read after each)."""
+    return next(index for index, (name, place) in enumerate(_places(names))
+                if place == setting and method in EXPERIMENTS[name].reported_methods())
+
+
+def _mast_rank(names: list[str]) -> int:
+    """The index in :func:`_places` of the first experiment that deploys the mast."""
+    return next(index for index, (name, _) in enumerate(_places(names)) if EXPERIMENTS[name].deploys_mast)
 
 
 def carried_models(carried: dict[str, Any], out: Path, setting: Setting, models: Sequence[str]) -> list[str]:
@@ -592,8 +605,7 @@ def _run_sitting(
         if trained:
             each_seed = f" ({seeds} seeds each)" if seeds > 1 else ""
             say(f"training and evaluating {trained} model(s){each_seed} with {described}, each once its dataset is ready")
-        deploying = [index for index, name in enumerate(names) if EXPERIMENTS[name].deploys_mast]
-        masts = _mast_tasks(chosen, out, deploying[0]) if deploying else []
+        masts = _mast_tasks(chosen, out, _mast_rank(names)) if any(EXPERIMENTS[name].deploys_mast for name in names) else []
         if masts:
             say(f"deploying the scissor mast: {', '.join(task.label for task in masts)}")
         return _run_tasks(executor, [*prepares, *masts], trainings_of, slots, say, show_bar, failures), slots
