@@ -31,10 +31,11 @@ def write_metrics():
     """A writer of a run directory's ``metrics.json`` with given per-trajectory errors, as ``mdann evaluate``
     leaves it, for the report's collection of paired comparisons."""
 
-    def _write_metrics(run, mse_e: list[float], mse_q: list[float] | None = None) -> list[float]:
-        """A run directory evaluated with these per-trajectory errors (``mse_q`` defaults to ``mse_e``)."""
+    def _write_metrics(run, mse_e: list[float], mse_q: list[float] | None = None, file: str = "metrics.json") -> list[float]:
+        """A run directory evaluated with these per-trajectory errors (``mse_q`` defaults to ``mse_e``),
+        by the protocol's evaluation or, with ``file``, another one (``metrics_tight.json``)."""
         mse_q = mse_e if mse_q is None else mse_q
-        run.mkdir(parents=True)
+        run.mkdir(parents=True, exist_ok=True)
 
         def stat(errors):
             return {"mean": float(np.mean(errors)), "std": float(np.std(errors))}
@@ -43,7 +44,7 @@ def write_metrics():
                    "mse_q": stat(mse_q), "mse_e": stat(mse_e), "mse_q_5s": stat(mse_q), "mse_e_5s": stat(mse_e),
                    "max_constraint_violation": 0.0, "fallback_rollouts": 0, "failed_rollouts": 0,
                    "per_trajectory": {"mse_q": mse_q, "mse_e": mse_e}}
-        run.joinpath("metrics.json").write_text(json.dumps(metrics))
+        run.joinpath(file).write_text(json.dumps(metrics))
         return mse_e
 
     return _write_metrics

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.stats import wilcoxon
 
-from mdann.catalog import VARIANTS, method_model
+from mdann.catalog import LABELS, VARIANTS, method_model
 from mdann.errors import ConfigurationError
 from mdann.experiments import ABLATION_ARMS, EXPERIMENTS, paired_comparison
 from mdann.models import MultiscaleGlobalPotential, make_model, parameter_count
@@ -97,6 +97,10 @@ def test_the_ablation_collects_paired_differences_over_the_seeds_both_arms_have(
     assert set(table["cells"]) == {"mdann", "mdann-single-scale", "mdann-global"}
     text = "\n".join(experiment.markdown(table, [], 3, {"mdann-global-single-scale": {setting.key: "not started"}}, {}, None))
     assert "| double-pendulum-m2=100 | scales 1…16 against one scale, modular potential | MSE_E | 2 | 10 |" in text
+    across = table["cells"]["mdann-single-scale"][setting.key]["mse_e_across_seeds"]  # three seeds; MDANN has two, the global arm one
+    assert np.isclose(across["mean"], np.mean([np.mean(values["mdann-single-scale", s]) for s in range(3)]))
+    assert f"| {setting.key} | {LABELS['mdann-single-scale']} | 0, 1, 2 | " in text and f"{across['mean']:.3e} ± {across['std']:.2e}" in text
+    assert f"| {setting.key} | {LABELS['mdann-global']} | 0 |" not in text
     assert "not started" in text
     assert experiment.reported_methods() == ABLATION_ARMS
     console = experiment.console({"ablation": table})

@@ -174,3 +174,32 @@ def test_the_sweeps_claims_name_each_distinct_reading_of_its_cells_once():
     row = _by_claim(evaluate_claims({"stiffness": sweep}, ["stiffness"]), "Figure 7: MDANN has the lowest energy error")
     assert row.verdict == REPRODUCED
     assert row.statistic == "means over test trajectories; cells read as: one seed; tight solver, lowest seed"
+
+
+def test_energy_claims_read_the_tight_solver_over_every_seed(tmp_path, write_metrics):
+    """A cell's tight evaluation is summarized across its seeds like the protocol's (each seed's mean over
+    trajectories, then their mean), and the claims read it there: Table 1's values as the tight mean of
+    the seeds, its ranking per seed of the tight evaluation, so that a seed with another order counts."""
+    import numpy as np
+
+    from mdann.experiments import EXPERIMENTS
+    from mdann.runs import Layout, run_entry
+
+    layout = Layout(tmp_path)
+    setting = EXPERIMENTS["table1"].settings[0]
+    tight = {"node": (40.0, 40.0), "mechanics-nn": (30.0, 30.0), "clnn": (20.0, 5.0), "mdann": (10.0, 10.0)}  # CLNN's seed 1 beats MDANN's
+    for rank, model in enumerate(MODELS):
+        for seed in (0, 1):
+            run = layout.run(setting, model, seed)
+            write_metrics(run, [1e3 * (4 - rank)] * 3)  # the protocol's solver: the paper's order at its floor
+            write_metrics(run, [tight[model][seed], 2 * tight[model][seed]], file="metrics_tight.json")
+    entries = {model: run_entry(layout, setting, model) for model in MODELS}
+    summary = entries["clnn"]["tight"]
+    assert summary["seeds"] == [0, 1] and np.isclose(summary["mse_e_across_seeds"]["mean"], np.mean([1.5 * 20.0, 1.5 * 5.0]))
+    assert entries["clnn"]["tight"]["mse_e"]["mean"] == 1.5 * 20.0  # the lowest seed's own statistics stay
+    claims = evaluate_claims({"table1": entries}, ["table1"])
+    row = _by_claim(claims, "Table 1, CLNN")
+    assert "MSE_E: tight solver, mean of 2 seeds" in row.statistic and f"MSE_E {1.5 * 12.5:.2e}" in row.evidence
+    ranking = _by_claim(claims, "Table 1 (coupled pendulum): the methods rank")
+    assert ranking.verdict == NOT_REPRODUCED and "(the seeds disagree)" in ranking.evidence.split("MSE_E")[1]
+    assert "(2 seeds)" in ranking.statistic and "MSE_E by the tight solver" in ranking.statistic

@@ -617,10 +617,12 @@ def test_a_sweep_of_several_seeds_reports_each_cells_spread_across_its_seeds():
     sweep = EXPERIMENTS["stiffness"]
     one = {"mse_e": {"mean": 2.0, "std": 1.0}, "mse_q": {"mean": 0.1, "std": 0.05}}
     table = {
-        "clnn": {"100": {**one, "seeds": [0, 1, 2], "mse_e_across_seeds": {"mean": 3.0, "std": 0.5}}},
+        "clnn": {"100": {**one, "seeds": [0, 1, 2], "mse_e_across_seeds": {"mean": 3.0, "std": 0.5},
+                         "tight": {**one, "seeds": [0, 2], "mse_e_across_seeds": {"mean": 1.5, "std": 0.25}}}},
         "mdann": {"100": dict(one)},
     }
     text = "\n".join(sweep.markdown(table, [], 3, {}, {}, None))
     assert "mean ± std across the seeds evaluated so far (of 3" in text
     assert "| 100 | 3.000e+00 ± 5.00e-01 (3) | — | |" in text
+    assert "The same by the tight solver:" in text and "| 100 | 1.500e+00 ± 2.50e-01 (2) | — | |" in text  # its own seeds
     assert "across the seeds" not in "\n".join(sweep.markdown(table, [], 1, {}, {}, None))

@@ -55,7 +55,7 @@ class Claim:
 
 
 def _seed_means(entry: dict[str, Any], key: str) -> dict[int, float]:
-    """Each evaluated seed's mean of ``key`` (the protocol's evaluation), by seed number."""
+    """Each evaluated seed's mean of ``key`` in ``entry`` (a cell's, or its tight evaluation's), by seed number."""
     seeds = entry.get("seeds")
     per_seed = entry.get("per_seed")
     if seeds and per_seed and len(seeds) == len(per_seed):
@@ -68,24 +68,27 @@ def _mean(statistic: dict[str, Any] | None) -> float:
 
 
 def _value(entry: dict[str, Any], key: str) -> tuple[float, str]:
-    """The value of ``key`` a claim is judged on, and how it was read: the tight evaluation's mean for
-    an energy error where the entry has one (the lowest seed's), else the across-seed mean where there
-    are several seeds, else the mean over test trajectories of the one seed."""
+    """The value of ``key`` a claim is judged on, and how it was read: for an energy error where the
+    entry has a tight evaluation, its across-seed mean (or the one seed's mean), else the across-seed
+    mean where there are several seeds, else the mean over test trajectories of the one seed."""
     several = f"{key}_across_seeds" in entry
     if key.startswith("mse_e") and TIGHT in entry and entry[TIGHT].get(key):
-        return _mean(entry[TIGHT][key]), "tight solver" + (", lowest seed" if several else "")
+        tight = entry[TIGHT]
+        if f"{key}_across_seeds" in tight:
+            return _mean(tight[f"{key}_across_seeds"]), f"tight solver, mean of {len(tight.get('seeds', []))} seeds"
+        return _mean(tight[key]), "tight solver" + (", lowest seed" if several else "")
     if several:
         return _mean(entry[f"{key}_across_seeds"]), f"mean of {len(entry.get('seeds', []))} seeds"
     return _mean(entry.get(key)), "one seed"
 
 
 def _orders_by_seed(table: dict[str, Any], key: str) -> dict[int, list[str]] | None:
-    """Per seed evaluated for every method, the methods from the largest error to the smallest; with
-    a tight evaluation (one seed) the one order of its means. None when a method is missing."""
+    """Per seed evaluated for every method, the methods from the largest error to the smallest (an
+    energy error by the tight evaluation's seeds where every method has one). None when a method is missing."""
     if any(model not in table for model in MODEL_NAMES):
         return None
     if key.startswith("mse_e") and all(TIGHT in table[m] and table[m][TIGHT].get(key) for m in MODEL_NAMES):
-        means = {m: {0: _mean(table[m][TIGHT][key])} for m in MODEL_NAMES}
+        means = {m: _seed_means(table[m][TIGHT], key) for m in MODEL_NAMES}
     else:
         means = {m: _seed_means(table[m], key) for m in MODEL_NAMES}
     common = set.intersection(*(set(by_seed) for by_seed in means.values()))
@@ -112,7 +115,7 @@ def _ranking(table_name: str, title: str, results: dict[str, Any]) -> Claim:
         return f"{name} " + " > ".join(LABELS[m] for m in first) + ("" if agree else " (the seeds disagree)")
 
     seeds = max(len(by_seed) for by_seed in orders.values())
-    tight = len(orders["mse_e"]) == 1 and all(TIGHT in table[m] and table[m][TIGHT].get("mse_e") for m in MODEL_NAMES)
+    tight = all(TIGHT in table[m] and table[m][TIGHT].get("mse_e") for m in MODEL_NAMES)
     statistic = "means over test trajectories, ordered per seed" + (f" ({seeds} seeds)" if seeds > 1 else "") + \
         ("; MSE_E by the tight solver" if tight else "")
     return Claim(claim, f"ours: {shown('mse_q', 'MSE_q')}; {shown('mse_e', 'MSE_E')}", statistic, REPRODUCED if held else NOT_REPRODUCED)

@@ -318,6 +318,33 @@ def _paired_markdown(rows_by_key: dict[str, list[dict[str, Any]]], column: str) 
     return lines
 
 
+def _across_seeds_markdown(cells: list[tuple[str, str, dict[str, Any]]], seeds: int) -> list[str]:
+    """The across-seed table of the ``(setting key, method, entry)`` cells that have two or more seeds
+    evaluated: each one's mean ± std over its seeds of the seeds' means over test trajectories."""
+    lines = [f"Across seeds (mean ± std over the seeds evaluated so far, of {seeds}, of each seed's mean over the test "
+             "trajectories; MSE_E also by the evaluations beside the protocol's, with their seeds in brackets):", "",
+             "| setting | method | seeds | MSE_q | MSE_E | MSE_q first 5 s | MSE_E first 5 s | " + _extra_across_seeds_header() + " |",
+             "|---" * (7 + len(EXTRA_EVALUATIONS)) + "|"]
+    several = [(key, method, entry) for key, method, entry in cells if "mse_q_across_seeds" in entry]
+    for key, method, entry in several:
+        lines.append(f"| {key} | {LABELS[method]} | {', '.join(str(seed) for seed in entry.get('seeds', []))} | "
+                     + " | ".join(_value(entry.get(f"{k}_across_seeds")) for k in ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s"))
+                     + f" | {_extra_across_seeds_cells(entry)} |")
+    if not several:
+        lines.append("| — | no method has two or more seeds evaluated yet |" + " |" * (5 + len(EXTRA_EVALUATIONS)))
+    return lines + [""]
+
+
+def _extra_across_seeds_header() -> str:
+    """The across-seed tables' columns of the evaluations beside the protocol's (the tight solver's MSE_E)."""
+    return " | ".join(f"MSE_E, {name} solver (seeds)" for name in EXTRA_EVALUATIONS)
+
+
+def _extra_across_seeds_cells(entry: dict[str, Any]) -> str:
+    """A cell's MSE_E across seeds by each evaluation beside the protocol's, with the seeds it has."""
+    return " | ".join(_seed_cell(entry.get(name, {}), "mse_e") for name in EXTRA_EVALUATIONS)
+
+
 PAIRED_NOTE = ("Paired comparisons (trajectory i of seed s of one method against the same trajectory and seed of the other; "
                "ratio = first / second, so below 1 favours the first; p: two-sided Wilcoxon signed-rank test of the log ratios):")
 BASELINE_COMPARISONS = tuple(("mdann", model, f"MDANN against {LABELS[model]}") for model in MODEL_ORDER if model != "mdann")
@@ -437,16 +464,18 @@ class MethodTable(AbstractExperiment):
         if seeds > 1:
             lines += [f"Across seeds (mean ± std over the seeds evaluated so far, of {seeds}, of each seed's mean over the test "
                       "trajectories; the table above shows the lowest seed's mean ± std over trajectories):", "",
-                      "| method | seeds | MSE_q | MSE_E | MSE_q first 5 s | MSE_E first 5 s |", "|---|---|---|---|---|---|"]
+                      "| method | seeds | MSE_q | MSE_E | MSE_q first 5 s | MSE_E first 5 s | " + _extra_across_seeds_header() + " |",
+                      "|---" * (6 + len(EXTRA_EVALUATIONS)) + "|"]
             several = [model for model in MODEL_ORDER if "mse_q_across_seeds" in table.get(model, {})]
             for model in several:
                 entry = table[model]
                 lines.append(
                     f"| {LABELS[model]} | {', '.join(str(seed) for seed in entry.get('seeds', []))} | "
-                    + " | ".join(_value(entry.get(f"{k}_across_seeds")) for k in ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s")) + " |"
+                    + " | ".join(_value(entry.get(f"{k}_across_seeds")) for k in ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s"))
+                    + f" | {_extra_across_seeds_cells(entry)} |"
                 )
             if not several:
-                lines.append("| — | no method has two or more seeds evaluated yet | | | | |")
+                lines.append("| — | no method has two or more seeds evaluated yet |" + " |" * (4 + len(EXTRA_EVALUATIONS)))
             lines.append("")
         if table.get("mdann", {}).get("paired"):
             lines += [PAIRED_NOTE, "", *_paired_markdown({self.setting.key: table["mdann"]["paired"]}, "setting"), ""]
@@ -560,6 +589,14 @@ class ParameterSweep(AbstractExperiment):
                 cells = [_seed_cell(table[m].get(f"{value:g}", {}), "mse_e") for m in MODEL_ORDER if m in table]
                 lines.append(f"| {value:g} | " + " | ".join(cells) + " | |")
             lines.append("")
+            for name in EXTRA_EVALUATIONS:
+                if not any("mse_e_across_seeds" in entry.get(name, {}) for by_value in table.values() for entry in by_value.values()):
+                    continue
+                lines += [f"The same by the {name} solver:", "", header, rule]
+                for value in values:
+                    cells = [_seed_cell(table[m].get(f"{value:g}", {}).get(name, {}), "mse_e") for m in MODEL_ORDER if m in table]
+                    lines.append(f"| {value:g} | " + " | ".join(cells) + " | |")
+                lines.append("")
         for name in EXTRA_EVALUATIONS:
             evaluated = [by_value[f"{v:g}"] for by_value in [*table.values(), floor] for v in values if name in by_value.get(f"{v:g}", {})]
             if not evaluated:
@@ -783,7 +820,11 @@ class AblationGrid(AbstractExperiment):
                 energy = entry.get("tight", {}).get("mse_e") or entry.get("mse_e")
                 values.append(f"MSE_E {_value(energy)}; MSE_q {_value(entry.get('mse_q'))}")
             lines.append(f"| {setting.key} | " + " | ".join(values) + " |")
-        lines += ["", PAIRED_NOTE, "", *_paired_markdown(table.get("paired", {}), "setting")]
+        lines.append("")
+        if seeds > 1:
+            lines += _across_seeds_markdown([(setting.key, method, cells.get(method, {}).get(setting.key, {}))
+                                             for setting in self.settings for method in ABLATION_ARMS], seeds)
+        lines += [PAIRED_NOTE, "", *_paired_markdown(table.get("paired", {}), "setting")]
         if not table.get("paired"):
             lines.append("| — | no pair of arms evaluated yet | | | | | | |")
         lines += [""] + [f"![{file}](figures/{file})" for file in files]
@@ -862,25 +903,12 @@ class CoordinateComparison(AbstractExperiment):
                 )
         lines.append("")
         if seeds > 1:
-            lines += self._across_seeds_markdown(table, seeds)
+            lines += _across_seeds_markdown([(setting.key, method, table.get(setting.key, {}).get(method, {}))
+                                             for setting in self.settings for method in self.methods], seeds)
         paired = {key: rows for key, by_method in table.items() if (rows := [r for m in self.methods for r in by_method.get(m, {}).get("paired", [])])}
         lines += [PAIRED_NOTE, "", *_paired_markdown(paired, "setting")]
         if not paired:
             lines.append("| — | no method evaluated on both coordinates yet | | | | | | |")
-        return lines + [""]
-
-    def _across_seeds_markdown(self, table: dict[str, Any], seeds: int) -> list[str]:
-        """Each cell's mean ± std over its evaluated seeds of the seeds' means over test trajectories."""
-        lines = [f"Across seeds (mean ± std over the seeds evaluated so far, of {seeds}, of each seed's mean over the test "
-                 "trajectories, by the protocol's solver):", "",
-                 "| setting | method | seeds | MSE_q | MSE_E | MSE_q first 5 s | MSE_E first 5 s |", "|---|---|---|---|---|---|---|"]
-        rows = [(setting.key, method, entry) for setting in self.settings for method in self.methods
-                if "mse_q_across_seeds" in (entry := table.get(setting.key, {}).get(method, {}))]
-        for key, method, entry in rows:
-            lines.append(f"| {key} | {LABELS[method]} | {', '.join(str(seed) for seed in entry.get('seeds', []))} | "
-                         + " | ".join(_value(entry.get(f"{k}_across_seeds")) for k in ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s")) + " |")
-        if not rows:
-            lines.append("| — | no method has two or more seeds evaluated yet | | | | | |")
         return lines + [""]
 
     def console(self, results):

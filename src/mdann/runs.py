@@ -202,9 +202,31 @@ def run_entry(layout: Layout, setting: Setting, model: str, carried: dict[str, A
 
         per_seed = [Metrics.from_json(record, str(path)) for _, path, record in evaluated]
         entry.update(across_seeds(per_seed, [seed for seed, _, _ in evaluated]))
+        for name, summary in _extra_evaluations_across_seeds(evaluated).items():
+            if name in entry:
+                entry[name].update(summary)
     elif evaluated[0][0] != 0:
         entry["seeds"] = [evaluated[0][0]]
+        for name in EXTRA_EVALUATIONS:
+            if name in entry:
+                entry[name]["seeds"] = [evaluated[0][0]]
     return entry
+
+
+def _extra_evaluations_across_seeds(evaluated: list[tuple[int, Path, dict[str, Any]]]) -> dict[str, dict[str, Any]]:
+    """For each evaluation beside the protocol's that two or more of the ``evaluated`` seeds hold, the
+    across-seed summaries of those seeds (``seeds``, ``<error>_across_seeds``, ``per_seed``), so that
+    the tight solver's errors, too, are read over every seed and not only the lowest."""
+    from mdann.results import SEED_KEYS, Metrics, across_seeds
+
+    summaries = {}
+    for name in EXTRA_EVALUATIONS:
+        file = evaluation_files(name)[0]
+        found = [(seed, run / file, record) for seed, run, _ in evaluated if (record := _io.read_json_or_none(run / file)) is not None]
+        if len(found) > 1:
+            summary = across_seeds([Metrics.from_json(record, str(path)) for _, path, record in found], [seed for seed, _, _ in found])
+            summaries[name] = {key: summary[key] for key in ("seeds", *(f"{k}_across_seeds" for k in SEED_KEYS), "per_seed")}
+    return summaries
 
 
 def _single_run_entry(run: Path, metrics: dict[str, Any]) -> dict[str, Any]:
