@@ -214,6 +214,11 @@ def test_unfinished_training_is_resumed_from_its_checkpoint(tmp_path):
         "node": f"unfinished: step {half} of {chosen.steps}", "mechanics-nn": "not started",
         "clnn": "failed in the last sitting: training diverged", "mdann": "not started",
     }}
+    checkpoint = tmp_path / "runs" / setting.key / "node" / CHECKPOINT
+    checkpoint.rename(tmp_path / "aside.eqx")  # a history without its checkpoint cannot resume: it will start again
+    assert pending(Layout(tmp_path), ["table1"], dataclasses.asdict(chosen), [])["table1"]["node"] == (
+        f"to be trained again: its history reached step {half} of {chosen.steps}, but it has no checkpoint to resume from")
+    (tmp_path / "aside.eqx").rename(checkpoint)
 
     reproduce(["table1"], "smoke", tmp_path, models=["node"], workers=1, say=lambda line: None)
     run = tmp_path / "runs" / setting.key / "node"

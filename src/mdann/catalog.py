@@ -61,3 +61,8 @@ def evaluation_files(name: str) -> tuple[str, str]:
     ``curves.npz`` for the primary one, ``metrics_NAME.json`` and ``curves_NAME.npz`` for the others."""
     suffix = "" if name == PRIMARY_EVALUATION else f"_{name}"
     return f"metrics{suffix}.json", f"curves{suffix}.npz"
+
+
+CHECKPOINT = "checkpoint.eqx"
+"""A run's resumable training state (:mod:`mdann.checkpoint`), named here so that the report can tell
+without JAX whether an unfinished run can resume."""

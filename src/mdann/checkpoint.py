@@ -20,12 +20,12 @@ import numpy as np
 
 from mdann import _io
 from mdann._version import __version__
+from mdann.catalog import CHECKPOINT
 from mdann.data import Dataset
 from mdann.errors import MdannError
 from mdann.models import AbstractDynamicsModel, make_model
 from mdann.systems import system_from_record
 
-CHECKPOINT = "checkpoint.eqx"
 SUMMARY = "run.json"
 CHECKPOINT_FORMAT = "mdann-checkpoint"
 CHECKPOINT_VERSION = 1

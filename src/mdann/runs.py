@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from mdann import _io
-from mdann.catalog import EXTRA_EVALUATIONS, PRIMARY_EVALUATION, evaluation_files
+from mdann.catalog import CHECKPOINT, EXTRA_EVALUATIONS, PRIMARY_EVALUATION, evaluation_files
 from mdann.errors import MdannError
 
 
@@ -387,7 +387,8 @@ def stop_reason(history: Path) -> str | None:
 def run_status(layout: Layout, setting: Setting, model: str, steps: int, failures: list[str]) -> str:
     """What a cell without metrics is waiting for, read from its run directory: failed for good
     (stopped by numerical faults, in whichever sitting), failed in the last recorded sitting,
-    unfinished (at its last logged step), trained but not yet evaluated, or not started."""
+    unfinished (at its last logged step), to be trained again (a history without a checkpoint to
+    resume from), trained but not yet evaluated, or not started."""
     stopped = stop_reason(layout.run(setting, model) / "history.jsonl")
     if stopped:
         return f"failed: {stopped[:120]}"
@@ -398,7 +399,11 @@ def run_status(layout: Layout, setting: Setting, model: str, steps: int, failure
     if not records:
         return "not started"
     step = records[-1][0]
-    return "trained, not yet evaluated" if step >= steps else f"unfinished: step {step} of {steps}"
+    if step >= steps:
+        return "trained, not yet evaluated"
+    if not (layout.run(setting, model) / CHECKPOINT).exists():
+        return f"to be trained again: its history reached step {step} of {steps}, but it has no checkpoint to resume from"
+    return f"unfinished: step {step} of {steps}"
 
 
 def pending_summary(statuses: dict[str, str]) -> str:
