@@ -318,31 +318,24 @@ def _paired_markdown(rows_by_key: dict[str, list[dict[str, Any]]], column: str) 
     return lines
 
 
-def _across_seeds_markdown(cells: list[tuple[str, str, dict[str, Any]]], seeds: int) -> list[str]:
-    """The across-seed table of the ``(setting key, method, entry)`` cells that have two or more seeds
-    evaluated: each one's mean ± std over its seeds of the seeds' means over test trajectories."""
+def _across_seeds_markdown(cells: list[tuple[tuple[str, ...], str, dict[str, Any]]], seeds: int, columns: tuple[str, ...] = ("setting",),
+                           note: str = "") -> list[str]:
+    """The across-seed table of the ``(leading cells, method, entry)`` cells that have two or more seeds
+    evaluated (``columns`` naming the leading cells): each one's mean ± std over its seeds of the seeds'
+    means over test trajectories, MSE_E also by the evaluations beside the protocol's."""
     lines = [f"Across seeds (mean ± std over the seeds evaluated so far, of {seeds}, of each seed's mean over the test "
-             "trajectories; MSE_E also by the evaluations beside the protocol's, with their seeds in brackets):", "",
-             "| setting | method | seeds | MSE_q | MSE_E | MSE_q first 5 s | MSE_E first 5 s | " + _extra_across_seeds_header() + " |",
-             "|---" * (7 + len(EXTRA_EVALUATIONS)) + "|"]
-    several = [(key, method, entry) for key, method, entry in cells if "mse_q_across_seeds" in entry]
-    for key, method, entry in several:
-        lines.append(f"| {key} | {LABELS[method]} | {', '.join(str(seed) for seed in entry.get('seeds', []))} | "
+             f"trajectories; MSE_E also by the evaluations beside the protocol's, with their seeds in brackets{note}):", "",
+             "| " + "".join(f"{column} | " for column in columns) + "method | seeds | MSE_q | MSE_E | MSE_q first 5 s | MSE_E first 5 s | "
+             + " | ".join(f"MSE_E, {name} solver (seeds)" for name in EXTRA_EVALUATIONS) + " |",
+             "|---" * (len(columns) + 6 + len(EXTRA_EVALUATIONS)) + "|"]
+    several = [(leading, method, entry) for leading, method, entry in cells if "mse_q_across_seeds" in entry]
+    for leading, method, entry in several:
+        lines.append("| " + "".join(f"{cell} | " for cell in leading) + f"{LABELS[method]} | {', '.join(str(seed) for seed in entry.get('seeds', []))} | "
                      + " | ".join(_value(entry.get(f"{k}_across_seeds")) for k in ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s"))
-                     + f" | {_extra_across_seeds_cells(entry)} |")
+                     + " | " + " | ".join(_seed_cell(entry.get(name, {}), "mse_e") for name in EXTRA_EVALUATIONS) + " |")
     if not several:
-        lines.append("| — | no method has two or more seeds evaluated yet |" + " |" * (5 + len(EXTRA_EVALUATIONS)))
+        lines.append("| " + "— | " * len(columns) + "no method has two or more seeds evaluated yet |" + " |" * (4 + len(EXTRA_EVALUATIONS)))
     return lines + [""]
-
-
-def _extra_across_seeds_header() -> str:
-    """The across-seed tables' columns of the evaluations beside the protocol's (the tight solver's MSE_E)."""
-    return " | ".join(f"MSE_E, {name} solver (seeds)" for name in EXTRA_EVALUATIONS)
-
-
-def _extra_across_seeds_cells(entry: dict[str, Any]) -> str:
-    """A cell's MSE_E across seeds by each evaluation beside the protocol's, with the seeds it has."""
-    return " | ".join(_seed_cell(entry.get(name, {}), "mse_e") for name in EXTRA_EVALUATIONS)
 
 
 PAIRED_NOTE = ("Paired comparisons (trajectory i of seed s of one method against the same trajectory and seed of the other; "
@@ -462,21 +455,8 @@ class MethodTable(AbstractExperiment):
         lines.append("")
         lines += _carried_note(list(table.values()), carried_source)
         if seeds > 1:
-            lines += [f"Across seeds (mean ± std over the seeds evaluated so far, of {seeds}, of each seed's mean over the test "
-                      "trajectories; the table above shows the lowest seed's mean ± std over trajectories):", "",
-                      "| method | seeds | MSE_q | MSE_E | MSE_q first 5 s | MSE_E first 5 s | " + _extra_across_seeds_header() + " |",
-                      "|---" * (6 + len(EXTRA_EVALUATIONS)) + "|"]
-            several = [model for model in MODEL_ORDER if "mse_q_across_seeds" in table.get(model, {})]
-            for model in several:
-                entry = table[model]
-                lines.append(
-                    f"| {LABELS[model]} | {', '.join(str(seed) for seed in entry.get('seeds', []))} | "
-                    + " | ".join(_value(entry.get(f"{k}_across_seeds")) for k in ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s"))
-                    + f" | {_extra_across_seeds_cells(entry)} |"
-                )
-            if not several:
-                lines.append("| — | no method has two or more seeds evaluated yet |" + " |" * (4 + len(EXTRA_EVALUATIONS)))
-            lines.append("")
+            lines += _across_seeds_markdown([((), model, table.get(model, {})) for model in MODEL_ORDER], seeds, columns=(),
+                                            note="; the table above shows the lowest seed's mean ± std over trajectories")
         if table.get("mdann", {}).get("paired"):
             lines += [PAIRED_NOTE, "", *_paired_markdown({self.setting.key: table["mdann"]["paired"]}, "setting"), ""]
         lines += [f"![{file}](figures/{file})" for file in files]
@@ -822,7 +802,7 @@ class AblationGrid(AbstractExperiment):
             lines.append(f"| {setting.key} | " + " | ".join(values) + " |")
         lines.append("")
         if seeds > 1:
-            lines += _across_seeds_markdown([(setting.key, method, cells.get(method, {}).get(setting.key, {}))
+            lines += _across_seeds_markdown([((setting.key,), method, cells.get(method, {}).get(setting.key, {}))
                                              for setting in self.settings for method in ABLATION_ARMS], seeds)
         lines += [PAIRED_NOTE, "", *_paired_markdown(table.get("paired", {}), "setting")]
         if not table.get("paired"):
@@ -903,7 +883,7 @@ class CoordinateComparison(AbstractExperiment):
                 )
         lines.append("")
         if seeds > 1:
-            lines += _across_seeds_markdown([(setting.key, method, table.get(setting.key, {}).get(method, {}))
+            lines += _across_seeds_markdown([((setting.key,), method, table.get(setting.key, {}).get(method, {}))
                                              for setting in self.settings for method in self.methods], seeds)
         paired = {key: rows for key, by_method in table.items() if (rows := [r for m in self.methods for r in by_method.get(m, {}).get("paired", [])])}
         lines += [PAIRED_NOTE, "", *_paired_markdown(paired, "setting")]
