@@ -91,7 +91,7 @@ def test_the_angular_experiment_sets_each_baseline_beside_its_cartesian_form():
 
 
 def test_each_angular_baseline_is_compared_with_its_cartesian_form_by_paired_differences(tmp_path, write_metrics):
-    """An angular method's entry carries its paired comparison with the Cartesian form over the seeds both
+    """An angular method's entry carries its paired comparisons with the Cartesian form and with MDANN over the seeds both
     have (scipy's Wilcoxon test of the log ratios, computed here directly); the report shows it with the
     across-seed means, and a method evaluated in one coordinate only has none."""
     from scipy.stats import wilcoxon
@@ -103,12 +103,16 @@ def test_each_angular_baseline_is_compared_with_its_cartesian_form_by_paired_dif
     setting = experiment.settings[1]
     rng = np.random.default_rng(5)
     values = {}
-    for method, seeds, scale in (("node", (0, 1, 2), 10.0), ("node-angular", (0, 1), 1.0), ("mechanics-nn", (0,), 1.0)):
+    for method, seeds, scale in (("node", (0, 1, 2), 10.0), ("node-angular", (0, 1), 1.0), ("mechanics-nn", (0,), 1.0), ("mdann", (0,), 0.1)):
         for seed in seeds:
             values[method, seed] = write_metrics(layout.run(setting, method, seed), list(scale * 10 ** rng.normal(size=6)))
     table, _ = experiment.collect(layout, None)
-    rows = {row["metric"]: row for row in table[setting.key]["node-angular"]["paired"]}
+    paired = table[setting.key]["node-angular"]["paired"]
+    rows = {row["metric"]: row for row in paired if row["second"] == "node"}
     assert set(rows) == {"mse_e", "mse_q"} and rows["mse_e"]["seeds"] == [0, 1] and rows["mse_e"]["pairs"] == 12
+    against_mdann = [row for row in paired if row["first"] == "mdann"]  # MDANN, too, against the baseline on angles
+    assert {row["seeds"][0] for row in against_mdann} == {0} and all(row["pairs"] == 6 for row in against_mdann)
+    assert len(against_mdann) == 2 and "mdann" not in table[setting.key]  # compared, not listed
     log_ratio = np.log10(np.concatenate([values["node-angular", s] for s in (0, 1)]) / np.concatenate([values["node", s] for s in (0, 1)]))
     assert rows["mse_e"]["p_value"] == pytest.approx(wilcoxon(log_ratio).pvalue)
     assert rows["mse_e"]["median_ratio"] == pytest.approx(10 ** np.median(log_ratio))

@@ -818,8 +818,11 @@ class AblationGrid(AbstractExperiment):
         return lines
 
 
-ANGULAR_COMPARISONS = (("node-angular", "node", "NODE on angles against NODE"),
-                       ("mechanics-nn-angular", "mechanics-nn", "MechanicsNN on angles against MechanicsNN"))
+ANGULAR_COMPARISONS = {  # each angular baseline against its Cartesian form, and MDANN against it
+    angular: ((angular, cartesian, f"{LABELS[cartesian]} on angles against {LABELS[cartesian]}"),
+              ("mdann", angular, f"MDANN against {LABELS[cartesian]} on angles"))
+    for angular, cartesian in (("node-angular", "node"), ("mechanics-nn-angular", "mechanics-nn"))
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -839,17 +842,18 @@ class CoordinateComparison(AbstractExperiment):
         return self.settings_
 
     def collect(self, layout, carried):
-        """Each method's entry by setting; an angular method's entry also carries its paired comparison
-        with the same network on the Cartesian state (``paired``), over the seeds both have evaluated."""
+        """Each method's entry by setting; an angular method's entry also carries its paired comparisons
+        (``paired``) with the same network on the Cartesian state and with MDANN on the same setting,
+        over the seeds both have evaluated."""
         table: dict[str, Any] = {}
         for setting in self.settings:
             for method in self.methods:
                 entry = run_entry(layout, setting, method, carried)
                 if entry is not None:
                     table.setdefault(setting.key, {})[method] = entry
-            for comparison in ANGULAR_COMPARISONS:
-                entry = table.get(setting.key, {}).get(comparison[0])
-                rows, _ = paired_rows(layout, setting, (comparison,)) if entry is not None else ([], None)
+            for method, comparisons in ANGULAR_COMPARISONS.items():
+                entry = table.get(setting.key, {}).get(method)
+                rows, _ = paired_rows(layout, setting, comparisons) if entry is not None else ([], None)
                 if rows:
                     entry["paired"] = rows
         return table, None
