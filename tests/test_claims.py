@@ -203,3 +203,8 @@ def test_energy_claims_read_the_tight_solver_over_every_seed(tmp_path, write_met
     ranking = _by_claim(claims, "Table 1 (coupled pendulum): the methods rank")
     assert ranking.verdict == NOT_REPRODUCED and "(the seeds disagree)" in ranking.evidence.split("MSE_E")[1]
     assert "(2 seeds)" in ranking.statistic and "MSE_E by the tight solver" in ranking.statistic
+    for entry in entries.values():  # only the lowest seed evaluated by the tight solver: the statistic says so
+        for key in ("seeds", "per_seed", "mse_e_across_seeds"):
+            entry["tight"].pop(key)
+    ranking = _by_claim(evaluate_claims({"table1": entries}, ["table1"]), "Table 1 (coupled pendulum): the methods rank")
+    assert ranking.statistic.endswith("(2 seeds); MSE_E by the tight solver (1 seed(s))")

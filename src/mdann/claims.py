@@ -116,8 +116,9 @@ def _ranking(table_name: str, title: str, results: dict[str, Any]) -> Claim:
 
     seeds = max(len(by_seed) for by_seed in orders.values())
     tight = all(TIGHT in table[m] and table[m][TIGHT].get("mse_e") for m in MODEL_NAMES)
+    energy_seeds = len(orders["mse_e"])
     statistic = "means over test trajectories, ordered per seed" + (f" ({seeds} seeds)" if seeds > 1 else "") + \
-        ("; MSE_E by the tight solver" if tight else "")
+        ("; MSE_E by the tight solver" + (f" ({energy_seeds} seed(s))" if energy_seeds != seeds else "") if tight else "")
     return Claim(claim, f"ours: {shown('mse_q', 'MSE_q')}; {shown('mse_e', 'MSE_E')}", statistic, REPRODUCED if held else NOT_REPRODUCED)
 
 
