@@ -240,3 +240,61 @@ def test_training_times_cover_the_deployment_uniformly_or_at_chebyshev_points():
     np.testing.assert_allclose(gaps, gaps[::-1], rtol=1e-12)  # symmetric about T/2
     with pytest.raises(ConfigurationError, match="sampling must be one of"):
         training_times(10.0, 11, "random")
+
+
+def test_a_saved_control_is_the_trained_network_and_deploys_alike_from_the_command_line(tmp_path, learned_1, capsys):
+    from mdann.control import deploy, load_control, save_control
+    from mdann.errors import MdannError
+
+    path = tmp_path / "control.eqx"
+    header = save_control(path, learned_1)
+    assert header["settings"] == learned_1.settings and header["history"] == learned_1.history
+    assert path.stat().st_size < 100_000  # weights only: no optimizer state (a checkpoint of it is larger)
+    loaded = load_control(path)
+    assert loaded.mast.parameters() == ScissorMast(1).parameters() and loaded.history == learned_1.history
+    for leaf, expected in zip(jax.tree_util.tree_leaves(loaded.network), jax.tree_util.tree_leaves(learned_1.network)):
+        np.testing.assert_array_equal(np.asarray(leaf), np.asarray(expected))
+    trained = deploy(ScissorMast(1), learned_1.network)
+
+    assert main(["mast", "--control-file", str(path), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert (summary["units"], summary["control"], summary["lbfgs_steps"]) == (1, "learned", LEARNED_1["lbfgs_steps"])
+    assert summary["max_speed_error"] == pytest.approx(float(trained.speed_error.max()), rel=1e-9)
+    assert summary["final_loss"] == learned_1.history[-1]["loss"]
+
+    # a mast or training option beside the file would describe another control: refused, not ignored
+    for extra, named in ((["--units", "2"], "--units"), (["--lbfgs-steps", "5"], "--lbfgs-steps"), (["--control", "exact"], "--control exact")):
+        assert main(["mast", "--control-file", str(path), *extra]) == 2
+        assert named in capsys.readouterr().err
+    corrupt = tmp_path / "corrupt.eqx"
+    corrupt.write_bytes(path.read_bytes()[:-8] + b"\0" * 8)
+    with pytest.raises(MdannError, match="corrupt"):
+        load_control(corrupt)
+    assert main(["mast", "--control-file", str(tmp_path / "missing.eqx")]) == 2
+    assert "no mast control file at" in capsys.readouterr().err
+
+
+def test_table3s_learned_control_keeps_its_weights_and_a_summary_without_them_is_completed_from_the_checkpoint(tmp_path):
+    """A learned control's deployment writes the weights-only control file and removes the training's
+    checkpoint; a summary written before control files existed (n = 5 and 10 of results/paper) is
+    completed from the finished checkpoint without training again."""
+    from mdann.control import learn_control, load_control
+    from mdann.reproduce import MastTask, control_checkpoint, control_file, run_mast_task
+
+    summary = tmp_path / "mast" / "n=1" / "learned.json"
+    task = MastTask(1, "learned", (10, 10), str(summary), str(tmp_path / "figures"))
+    summary.parent.mkdir(parents=True)
+    reference = learn_control(ScissorMast(1), adam_steps=10, lbfgs_steps=10, checkpoint=control_checkpoint(summary))
+    summary.write_text(json.dumps({"task": task.config}))  # the older summary: no control file beside it
+
+    assert run_mast_task(task) == {"label": "mast n=1 · learned", "skipped": False}
+    assert not control_checkpoint(summary).exists()
+    kept = load_control(control_file(summary))
+    assert kept.history == reference.history  # resumed at its end: not one step trained again
+    for leaf, expected in zip(jax.tree_util.tree_leaves(kept.network), jax.tree_util.tree_leaves(reference.network)):
+        np.testing.assert_array_equal(np.asarray(leaf), np.asarray(expected))
+    written = json.loads(summary.read_text())
+    assert written["task"] == task.config and written["final_loss"] == reference.history[-1]["loss"]
+    assert "max_speed_error" in written["paper_solver"]
+    assert run_mast_task(task)["skipped"]  # summary and weights both on disk
+    assert set(task.reads) == {str(summary), str(control_file(summary)), str(control_checkpoint(summary))}

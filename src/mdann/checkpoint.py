@@ -86,11 +86,7 @@ def unstack_models(model: AbstractDynamicsModel, seeds: int) -> list[AbstractDyn
 def save_checkpoint(path: Path, header: dict[str, Any], model, opt_state) -> None:
     """Header line (JSON, with the SHA-256 of what follows it) + Equinox leaves of ``(model,
     opt_state)``, written atomically."""
-    payload = io.BytesIO()
-    eqx.tree_serialise_leaves(payload, (model, opt_state))
-    leaves = payload.getvalue()
-    header = {**header, "payload_sha256": hashlib.sha256(leaves).hexdigest()}
-    _io.atomic_write_bytes(path, (_io.json_text(header) + "\n").encode() + leaves)
+    write_weights_file(path, header, (model, opt_state))
 
 
 def read_checkpoint_header(path: Path) -> dict[str, Any]:
@@ -122,7 +118,9 @@ def _checked_payload(path: Path) -> tuple[dict[str, Any], bytes]:
     return header, leaves
 
 
-def _deserialise(path: Path, leaves: bytes, template):
+def deserialise_leaves(path: Path, leaves: bytes, template):
+    """``template`` with the leaves read from ``path``'s payload: a clear error for a truncated file or
+    one of another structure."""
     try:
         return eqx.tree_deserialise_leaves(io.BytesIO(leaves), template)
     except Exception as error:  # truncated file or a different model structure
@@ -132,7 +130,7 @@ def _deserialise(path: Path, leaves: bytes, template):
 def load_checkpoint(path: Path, template_model, template_opt_state) -> tuple[dict[str, Any], Any, Any]:
     """Read a checkpoint into templates of the same structure; clear errors for truncation."""
     header, leaves = _checked_payload(path)
-    model, opt_state = _deserialise(path, leaves, (template_model, template_opt_state))
+    model, opt_state = deserialise_leaves(path, leaves, (template_model, template_opt_state))
     return header, model, opt_state
 
 
@@ -151,7 +149,7 @@ def _run_model(run: Path, dataset: Dataset | None = None) -> tuple[AbstractDynam
     if dataset is not None:
         require_same_system(header, dataset, f"the run in {run}")
     check_against_summary(run, path, header)
-    return _deserialise(path, leaves, _template(header["config"], header["system"])), header
+    return deserialise_leaves(path, leaves, _template(header["config"], header["system"])), header
 
 
 def require_same_system(header: dict[str, Any], dataset: Dataset, what: str) -> None:
@@ -194,9 +192,6 @@ def export_model(run: str | Path, out: str | Path) -> dict[str, Any]:
     with :func:`load_model` alone, without the dataset. Returns the header."""
     run, out = Path(run), Path(out)
     model, header = load_model(run)
-    payload = io.BytesIO()
-    eqx.tree_serialise_leaves(payload, model)
-    leaves = payload.getvalue()
     record = {
         "format": MODEL_FORMAT,
         "format_version": MODEL_VERSION,
@@ -206,12 +201,47 @@ def export_model(run: str | Path, out: str | Path) -> dict[str, Any]:
         "trained_steps": header["step"],
         "dataset_fingerprint": header.get("dataset_fingerprint"),
         "mdann": __version__,
-        "payload_sha256": hashlib.sha256(leaves).hexdigest(),
     }
     if out.is_dir():
         raise MdannError(f"--out {out} is a directory; give the model file's path, e.g. {out / 'model.eqx'}")
-    _io.atomic_write_bytes(out, (_io.json_text(record) + "\n").encode() + leaves)
-    return record
+    return write_weights_file(out, record, model)
+
+
+def write_weights_file(path: Path, header: dict[str, Any], tree) -> dict[str, Any]:
+    """Write ``header`` (a JSON line, with the SHA-256 of what follows added) and the Equinox leaves
+    of ``tree`` to ``path`` atomically: the layout of every weights-only file mdann writes (a trained
+    model, a learned mast control). Returns the header written."""
+    payload = io.BytesIO()
+    eqx.tree_serialise_leaves(payload, tree)
+    leaves = payload.getvalue()
+    header = {**header, "payload_sha256": hashlib.sha256(leaves).hexdigest()}
+    _io.atomic_write_bytes(path, (_io.json_text(header) + "\n").encode() + leaves)
+    return header
+
+
+def read_weights_file(path: Path, file_format: str, version: int, what: str) -> tuple[dict[str, Any], bytes]:
+    """The header and the leaves' bytes of the weights-only file at ``path`` (:func:`write_weights_file`)
+    of format ``file_format``, checked against the header's SHA-256; ``what`` names the kind of file
+    in the errors. A training checkpoint given instead is refused with a hint."""
+    if not path.is_file():
+        raise MdannError(f"no {what} at {path}")
+    with path.open("rb") as stream:
+        line = stream.readline()
+        leaves = stream.read()
+    try:
+        header = json.loads(line)
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise MdannError(f"{path} is not an mdann {what} (unreadable header)") from None
+    if isinstance(header, dict) and header.get("format") == CHECKPOINT_FORMAT:
+        hint = "give its run directory, or export it with `mdann export`" if file_format == MODEL_FORMAT else f"give the {what} written when the training ended"
+        raise MdannError(f"{path} is a training checkpoint; {hint}")
+    if not isinstance(header, dict) or header.get("format") != file_format:
+        raise MdannError(f"{path} is not an mdann {what}")
+    if header.get("format_version") != version:
+        raise MdannError(f"{path} has {what} format {header.get('format_version')}, expected {version}")
+    if hashlib.sha256(leaves).hexdigest() != header.get("payload_sha256"):
+        raise MdannError(f"{path} is corrupt: its contents do not match the SHA-256 in its header")
+    return header, leaves
 
 
 def read_model_header(path: str | Path) -> dict[str, Any] | None:
@@ -224,24 +254,7 @@ def read_model_header(path: str | Path) -> dict[str, Any] | None:
 
 
 def _read_model_file(path: Path) -> tuple[dict[str, Any], bytes]:
-    if not path.is_file():
-        raise MdannError(f"no model file at {path}")
-    with path.open("rb") as stream:
-        line = stream.readline()
-        leaves = stream.read()
-    try:
-        header = json.loads(line)
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        raise MdannError(f"{path} is not an mdann model file (unreadable header)") from None
-    if isinstance(header, dict) and header.get("format") == CHECKPOINT_FORMAT:
-        raise MdannError(f"{path} is a training checkpoint; give its run directory, or export it with `mdann export`")
-    if not isinstance(header, dict) or header.get("format") != MODEL_FORMAT:
-        raise MdannError(f"{path} is not an mdann model file")
-    if header.get("format_version") != MODEL_VERSION:
-        raise MdannError(f"{path} has model format {header.get('format_version')}, expected {MODEL_VERSION}")
-    if hashlib.sha256(leaves).hexdigest() != header.get("payload_sha256"):
-        raise MdannError(f"{path} is corrupt: its contents do not match the SHA-256 in its header")
-    return header, leaves
+    return read_weights_file(path, MODEL_FORMAT, MODEL_VERSION, "model file")
 
 
 def load_model(source: str | Path) -> tuple[AbstractDynamicsModel, dict[str, Any]]:
@@ -254,4 +267,4 @@ def load_model(source: str | Path) -> tuple[AbstractDynamicsModel, dict[str, Any
     if source.is_dir():
         return _run_model(source)
     header, leaves = _read_model_file(source)
-    return _deserialise(source, leaves, _template(header["config"], header["system"])), header
+    return deserialise_leaves(source, leaves, _template(header["config"], header["system"])), header

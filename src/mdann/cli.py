@@ -65,6 +65,10 @@ def _non_negative_float(text: str) -> float:
     return value
 
 
+MAST_TRAINING_DEFAULTS = {"adam_steps": 300, "lbfgs_steps": 800, "sampling": "uniform", "seed": 0}
+"""`mdann mast`'s defaults for training a control (which a saved control, --control-file, already has)."""
+
+
 def build_parser() -> argparse.ArgumentParser:
     from mdann.catalog import SOLVER_NAMES, SYSTEM_NAMES
 
@@ -298,18 +302,24 @@ def build_parser() -> argparse.ArgumentParser:
             "write the figures (u(t), heights and speeds per level, violations, the 3D mast, a GIF)."
         ),
     )
-    mast.add_argument("--units", type=_positive_int, default=5, help="scissor units n (default 5)")
+    mast.add_argument("--units", type=_positive_int, default=None, help="scissor units n (default 5)")
     mast.add_argument(
-        "--control", choices=["exact", "learned"], default="exact",
+        "--control", choices=["exact", "learned"], default=None,
         help="exact: inverse dynamics through the driving constraint (default); learned: train u_θ(t) through the DAE",
     )
-    mast.add_argument("--adam-steps", type=_non_negative_int, default=300, help="learned: Adam steps (default 300)")
-    mast.add_argument("--lbfgs-steps", type=_non_negative_int, default=800, help="learned: L-BFGS steps after Adam (default 800)")
-    mast.add_argument("--sampling", choices=("uniform", "chebyshev"), default="uniform",
+    mast.add_argument(
+        "--control-file", type=Path, default=None, metavar="FILE",
+        help="deploy the learned control saved in FILE (DIR/control.eqx of an earlier --control learned --out DIR, or a "
+             "learned.control.eqx of mdann reproduce) without training; the mast's units, mass model and angle come from FILE",
+    )
+    mast.add_argument("--adam-steps", type=_non_negative_int, default=MAST_TRAINING_DEFAULTS["adam_steps"], help="learned: Adam steps (default 300)")
+    mast.add_argument("--lbfgs-steps", type=_non_negative_int, default=MAST_TRAINING_DEFAULTS["lbfgs_steps"],
+                      help="learned: L-BFGS steps after Adam (default 800)")
+    mast.add_argument("--sampling", choices=("uniform", "chebyshev"), default=MAST_TRAINING_DEFAULTS["sampling"],
                       help="learned: where the speed is scored, uniform or Chebyshev points in time (default uniform)")
-    mast.add_argument("--seed", type=_non_negative_int, default=0, help="learned: network seed (default 0)")
+    mast.add_argument("--seed", type=_non_negative_int, default=MAST_TRAINING_DEFAULTS["seed"], help="learned: network seed (default 0)")
     mast.add_argument("--consistent-mass", action="store_true", help="consistent bar mass matrix instead of lumped masses")
-    mast.add_argument("--theta0", type=_positive_float, default=10.0, help="initial rod angle to the horizontal, degrees (default 10)")
+    mast.add_argument("--theta0", type=_positive_float, default=None, help="initial rod angle to the horizontal, degrees (default 10)")
     mast.add_argument("--dt", type=_positive_float, default=0.1, help="output spacing in s (default 0.1)")
     mast.add_argument("--rtol", type=_positive_float, default=1e-12, help="relative tolerance (default 1e-12)")
     mast.add_argument("--atol", type=_positive_float, default=1e-14, help="absolute tolerance (default 1e-14)")
@@ -317,7 +327,8 @@ def build_parser() -> argparse.ArgumentParser:
                       help="Baumgarte stabilization with alpha = beta = RATE (1/s); default none")
     mast.add_argument("--out", type=Path, default=None, metavar="DIR",
                       help="write deployment.json and the figures here; a learned control's training checkpoints to "
-                           "DIR/control.checkpoint.eqx and, run again with the same options, resumes from it")
+                           "DIR/control.checkpoint.eqx and, run again with the same options, resumes from it; the trained "
+                           "control is kept in DIR/control.eqx")
     mast.add_argument("--json", action="store_true", help="print the summary, with the sampled t and u, as one JSON object")
     mast.add_argument("--max-memory", metavar="SIZE", help="refuse a deployment whose estimated memory exceeds SIZE (8G, off; default: half the memory available)")
     return parser
@@ -584,19 +595,45 @@ def command_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _mast_and_saved_control(args: argparse.Namespace):
+    """The mast that ``mdann mast`` deploys and, with ``--control-file``, the learned control saved
+    there (``None`` otherwise). The mast of a saved control is the one it was trained for; options
+    that would describe another mast or another training are refused rather than ignored. Fills in
+    ``args.control`` (learned for a saved control, exact by default)."""
+    from mdann.systems.mast import ScissorMast
+
+    if args.control_file is None:
+        args.control = args.control or "exact"
+        units = 5 if args.units is None else args.units
+        return ScissorMast(units, consistent_mass=args.consistent_mass, theta0_degrees=10.0 if args.theta0 is None else args.theta0), None
+    from mdann.control import load_control
+
+    if args.control == "exact":
+        raise ConfigurationError("--control-file deploys a learned control; leave out --control exact")
+    conflicting = [name for name, given in (("--units", args.units is not None), ("--theta0", args.theta0 is not None),
+                                             ("--consistent-mass", args.consistent_mass)) if given]
+    conflicting += [f"--{name.replace('_', '-')}" for name, default in MAST_TRAINING_DEFAULTS.items() if getattr(args, name) != default]
+    if conflicting:
+        raise ConfigurationError(f"--control-file {args.control_file} sets the mast and its training; leave out {', '.join(conflicting)}")
+    saved = load_control(args.control_file)
+    args.control = "learned"
+    return saved.mast, saved
+
+
 def command_mast(args: argparse.Namespace) -> int:
     import numpy as np
 
     from mdann import _io
-    from mdann.control import deploy, exact_inverse_dynamics, learn_control
+    from mdann.control import deploy, exact_inverse_dynamics, learn_control, save_control
     from mdann.mechanics import Baumgarte
-    from mdann.systems.mast import ScissorMast
 
-    mast = ScissorMast(args.units, consistent_mass=args.consistent_mass, theta0_degrees=args.theta0)
+    mast, saved = _mast_and_saved_control(args)
     stabilization = None if args.baumgarte is None else Baumgarte(args.baumgarte, args.baumgarte)
     exact = exact_inverse_dynamics(mast, dt=args.dt, rtol=args.rtol, atol=args.atol, stabilization=stabilization, max_memory=args.max_memory)
     deployment = exact
-    if args.control == "learned":
+    if saved is not None:
+        training = saved
+    elif args.control == "learned":
         from tqdm import tqdm
 
         total = args.adam_steps + args.lbfgs_steps
@@ -615,16 +652,19 @@ def command_mast(args: argparse.Namespace) -> int:
                 mast, adam_steps=args.adam_steps, lbfgs_steps=args.lbfgs_steps, sampling=args.sampling, seed=args.seed, report=progress,
                 checkpoint=checkpoint,
             )
+        if args.out is not None:
+            save_control(args.out / "control.eqx", training)
+    if args.control == "learned":
         deployment = deploy(mast, training.network, dt=args.dt, max_memory=args.max_memory)
         exact_u = np.interp(deployment.t, exact.t, exact.u)
         deployment.details.update({
             "max_abs_u_difference_to_exact": float(np.abs(deployment.u - exact_u).max()),
             "training_seconds": training.seconds,
             "final_loss": training.history[-1]["loss"] if training.history else None,
-            "adam_steps": args.adam_steps,
-            "lbfgs_steps": args.lbfgs_steps,
-            "sampling": args.sampling,
+            **{name: training.settings[name] for name in ("adam_steps", "lbfgs_steps", "sampling", "seed")},
         })
+        if saved is not None:
+            deployment.details["control_file"] = str(args.control_file)
     summary = deployment.summary()
     if args.out is not None:
         from mdann import figures

@@ -28,7 +28,17 @@ import optax
 from jaxtyping import Array
 
 from mdann._memory import require_memory
-from mdann.checkpoint import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, load_checkpoint, read_checkpoint_header, save_checkpoint
+from mdann._version import __version__
+from mdann.checkpoint import (
+    CHECKPOINT_FORMAT,
+    CHECKPOINT_VERSION,
+    deserialise_leaves,
+    load_checkpoint,
+    read_checkpoint_header,
+    read_weights_file,
+    save_checkpoint,
+    write_weights_file,
+)
 from mdann.errors import ConfigurationError, MdannError
 from mdann.mechanics import (
     AbstractKKTSolver,
@@ -294,11 +304,43 @@ def _speed_loss(params, static, mast: ScissorMast, kkt: AbstractKKTSolver, q0, v
 
 @dataclasses.dataclass
 class ControlTraining:
-    """A trained control network and its loss history (``phase`` is ``adam`` or ``lbfgs``)."""
+    """A trained control network, its loss history (``phase`` is ``adam`` or ``lbfgs``), the seconds
+    its training took and the training's ``settings`` (the mast's parameters, the network's shape,
+    the steps, the seed, the tolerances): what :func:`save_control` keeps beside the weights."""
 
     network: ControlNetwork
     history: list[dict[str, Any]]
     seconds: float
+    settings: dict[str, Any]
+
+    @property
+    def mast(self) -> ScissorMast:
+        """The (uncontrolled) mast the network was trained for."""
+        return ScissorMast(**self.settings["mast"])
+
+
+CONTROL_FORMAT = "mdann-control"  # a learned mast control's weights-only file (save_control)
+CONTROL_VERSION = 1
+
+
+def save_control(path: str | Path, training: ControlTraining) -> dict[str, Any]:
+    """Write ``training``'s network to ``path`` without the optimizer state: a JSON header line (its
+    settings, loss history and training seconds, the SHA-256 of the arrays) and the network's Equinox
+    leaves, atomically. :func:`load_control` reads it back. Returns the header."""
+    header = {"format": CONTROL_FORMAT, "format_version": CONTROL_VERSION, "settings": training.settings,
+              "history": training.history, "training_seconds": round(training.seconds, 2), "mdann": __version__}
+    return write_weights_file(Path(path), header, eqx.filter(training.network, eqx.is_inexact_array))
+
+
+def load_control(path: str | Path) -> ControlTraining:
+    """The learned control that :func:`save_control` wrote to ``path``, rebuilt from its settings and
+    checked against its SHA-256: deploy ``training.network`` on ``training.mast`` without training."""
+    path = Path(path)
+    header, leaves = read_weights_file(path, CONTROL_FORMAT, CONTROL_VERSION, "mast control file")
+    params, static = eqx.partition(_initial_network(header["settings"]), eqx.is_inexact_array)
+    params = deserialise_leaves(path, leaves, params)
+    return ControlTraining(network=eqx.combine(params, static), history=header["history"], seconds=float(header["training_seconds"]),
+                           settings=header["settings"])
 
 
 CONTROL_CHECKPOINT_KIND = "mast-control"
@@ -350,6 +392,13 @@ class _ControlProgram:
     steps: dict[str, Callable]
 
 
+def _initial_network(settings: dict[str, Any]) -> ControlNetwork:
+    """The untrained network of a control training with ``settings`` (deterministic in its seed)."""
+    mast = ScissorMast(**settings["mast"])
+    return ControlNetwork(mast.deployment_time, 100.0 * mast.units, width=settings["width"], depth=settings["depth"],
+                          scales=tuple(settings["scales"]), key=jax.random.PRNGKey(settings["seed"]))
+
+
 @functools.lru_cache(maxsize=4)
 def _control_program(settings: str) -> _ControlProgram:
     """The program of the control training whose settings are the JSON ``settings``; cached, so that a
@@ -360,9 +409,7 @@ def _control_program(settings: str) -> _ControlProgram:
     q0, v0 = mast.initial_state()
     kkt = choose_kkt_solver(free, q0)
     ts = training_times(mast.deployment_time, config["samples"], config["sampling"])
-    network = ControlNetwork(mast.deployment_time, 100.0 * mast.units, width=config["width"], depth=config["depth"],
-                             scales=tuple(config["scales"]), key=jax.random.PRNGKey(config["seed"]))
-    params, static = eqx.partition(network, eqx.is_inexact_array)
+    params, static = eqx.partition(_initial_network(config), eqx.is_inexact_array)
 
     def loss(p):
         return _speed_loss(p, static, free, kkt, q0, v0, ts, config["rtol"], config["atol"])
@@ -454,7 +501,8 @@ def learn_control(
     except KeyboardInterrupt:
         save()
         raise
-    return ControlTraining(network=eqx.combine(progress.params, static), history=history, seconds=time.perf_counter() - started)
+    return ControlTraining(network=eqx.combine(progress.params, static), history=history, seconds=time.perf_counter() - started,
+                           settings=config)
 
 
 @eqx.filter_jit
@@ -509,4 +557,4 @@ def deploy(mast: ScissorMast, control, *, label: str = "learned", dt: float = 0.
     )
 
 
-__all__ = ["ControlNetwork", "ControlTraining", "Deployment", "deploy", "exact_inverse_dynamics", "learn_control"]
+__all__ = ["ControlNetwork", "ControlTraining", "Deployment", "deploy", "exact_inverse_dynamics", "learn_control", "load_control", "save_control"]

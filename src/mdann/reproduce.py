@@ -324,7 +324,7 @@ class MastTask:
 
     @property
     def reads(self) -> tuple[str, ...]:
-        return (self.path,)
+        return (self.path, *((str(control_file(Path(self.path))), str(control_checkpoint(Path(self.path)))) if self.control == "learned" else ()))
 
     def moved(self, old_root: str, new_root: str) -> MastTask:
         return dataclasses.replace(self, path=rebased(self.path, old_root, new_root), figures=rebased(self.figures, old_root, new_root))
@@ -334,28 +334,47 @@ PAPER_DEPLOYMENT_SOLVER = {"solver": "dopri5", "rtol": 1e-6, "atol": 1e-9}
 """The paper's solver, with which Table 3's learned control is also deployed (its columns like for like)."""
 
 
+def control_file(summary: Path) -> Path:
+    """The weights-only file of the learned control whose deployment summary is ``summary``."""
+    return summary.with_suffix(".control.eqx")
+
+
+def control_checkpoint(summary: Path) -> Path:
+    """The checkpoint of the learned control's training, removed once :func:`control_file` is written."""
+    return summary.with_suffix(".checkpoint.eqx")
+
+
+def _mast_task_done(task: MastTask, path: Path) -> bool:
+    """Whether ``path`` holds the summary of ``task``'s configuration and, for a learned control, the
+    control's weights are kept beside it (a summary without them is deployed again, its training
+    resumed from the checkpoint when there is one)."""
+    try:
+        done = path.exists() and json.loads(path.read_text()).get("task") == task.config
+    except json.JSONDecodeError:
+        return False
+    return done and (task.control == "exact" or control_file(path).exists())
+
+
 @worker_task
 def run_mast_task(task: MastTask) -> dict[str, Any]:
     """Deploy the mast with the exact or a learned control; write its summary and figure (skipped
     when the summary of the same configuration is on disk). A learned control's training resumes
-    from its checkpoint beside the summary."""
+    from its checkpoint beside the summary; the trained network is kept as a weights-only file there
+    (:func:`control_file`), which replaces the checkpoint."""
     from mdann import figures
-    from mdann.control import deploy, exact_inverse_dynamics, learn_control
+    from mdann.control import deploy, exact_inverse_dynamics, learn_control, save_control
     from mdann.systems.mast import ScissorMast
 
     path = Path(task.path)
-    if path.exists():
-        try:
-            if json.loads(path.read_text()).get("task") == task.config:
-                return {"label": task.label, "skipped": True}
-        except json.JSONDecodeError:
-            pass
+    if _mast_task_done(task, path):
+        return {"label": task.label, "skipped": True}
     mast = ScissorMast(task.units)
     if task.control == "exact":
         deployment = exact_inverse_dynamics(mast)
     else:
         adam, lbfgs = task.control_steps
-        training = learn_control(mast, adam_steps=adam, lbfgs_steps=lbfgs, checkpoint=path.with_suffix(".checkpoint.eqx"))
+        training = learn_control(mast, adam_steps=adam, lbfgs_steps=lbfgs, checkpoint=control_checkpoint(path))
+        save_control(control_file(path), training)
         deployment = deploy(mast, training.network)
         exact = exact_inverse_dynamics(mast)
         paper = deploy(mast, training.network, **PAPER_DEPLOYMENT_SOLVER).summary()
@@ -371,6 +390,7 @@ def run_mast_task(task: MastTask) -> dict[str, Any]:
     if task.units == 5 and task.control == "exact":
         figures.mast_shape_figure(deployment, Path(task.figures) / "table3_mast_3d.png")
     _io.atomic_write_json(path, {"task": task.config, **deployment.summary()})
+    control_checkpoint(path).unlink(missing_ok=True)  # the control file holds the trained network and its history
     return {"label": task.label, "skipped": False}
 
 
