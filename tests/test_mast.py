@@ -183,6 +183,9 @@ def test_learned_control_tracks_the_speed_and_approaches_the_exact_pull(learned_
     mast, training = ScissorMast(1), learned_1
     losses = [record["loss"] for record in training.history]
     assert losses[-1] < 1e-4 * losses[0]
+    # each L-BFGS step evaluates the loss at least once in its line search; Adam has none
+    assert all(record["linesearch_steps"] >= 1 for record in training.history if record["phase"] == "lbfgs")
+    assert not any("linesearch_steps" in record for record in training.history if record["phase"] == "adam")
     deployment = deploy(mast, training.network)
     exact = exact_inverse_dynamics(mast)
     assert deployment.speed_error.max() < 1e-3  # m/s, after 70 steps on one unit

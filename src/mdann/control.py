@@ -304,7 +304,8 @@ def _speed_loss(params, static, mast: ScissorMast, kkt: AbstractKKTSolver, q0, v
 
 @dataclasses.dataclass
 class ControlTraining:
-    """A trained control network, its loss history (``phase`` is ``adam`` or ``lbfgs``), the seconds
+    """A trained control network, its loss history (every 10th step: ``phase``, ``adam`` or ``lbfgs``,
+    ``step``, ``loss``, ``seconds`` and for L-BFGS the step's ``linesearch_steps``), the seconds
     its training took and the training's ``settings`` (the mast's parameters, the network's shape,
     the steps, the seed, the tolerances): what :func:`save_control` keeps beside the weights."""
 
@@ -494,7 +495,10 @@ def learn_control(
                     raise ConfigurationError(f"the control training diverged ({phase} step {index}); lower --lr")
                 progress = _Progress(phase, index + 1, new_params, new_state)
                 if index % 10 == 0 or index == steps - 1:
-                    history.append({"phase": phase, "step": index, "loss": value, "seconds": round(time.perf_counter() - started, 2)})
+                    record = {"phase": phase, "step": index, "loss": value, "seconds": round(time.perf_counter() - started, 2)}
+                    if phase == "lbfgs":  # a step whose line search struggles costs this many loss evaluations
+                        record["linesearch_steps"] = int(optax.tree.get(new_state, "num_linesearch_steps"))
+                    history.append(record)
                     save()
                     if report is not None:
                         report(history[-1])
