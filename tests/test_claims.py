@@ -157,7 +157,9 @@ def test_an_ingredient_is_judged_by_the_ablations_paired_comparison():
     assert verdict(results(1.2, 1e-4, 0.8, 1e-3)) == f"{NOT_REPRODUCED} (double-pendulum-m2=100)"  # significant, the wrong way
     assert verdict(results(0.7, 1e-4, 0.8, 1e-3, seeds=1)) == f"{NOT_TESTABLE} (one seed so far)"
     assert verdict({}) == NOT_TESTABLE
-    assert _by_claim(evaluate_claims({}, ["ablation"]), "MDANN's modular potential").verdict == NOT_TESTABLE
+    assert _by_claim(evaluate_claims({}, ["ablation"]), "Radial scaling").evidence.endswith("both arms on the double pendulum")
+    modular = _by_claim(evaluate_claims({}, ["ablation"]), "MDANN's modular potential")
+    assert modular.verdict == NOT_TESTABLE and modular.evidence.endswith("both arms on the coupled pendulum or the double pendulum")
 
 
 def test_the_sweeps_claims_name_each_distinct_reading_of_its_cells_once():

@@ -259,8 +259,8 @@ def _ingredient(results: dict[str, Any], claim: str, first: str, second: str, sy
     paired = results.get("ablation", {}).get("paired", {})
     rows = [(key, c) for key, comparisons in paired.items() if key.startswith(systems)
             if (c := _comparison(comparisons, first, second, ENERGY_METRICS)) is not None]
-    missing = ("the ablation (`mdann reproduce ablation`) has not evaluated both arms yet; results/ablation/ holds one seed "
-               "of a single-scale MDANN, not a paired test")
+    names = " or the ".join(system.replace("-", " ") for system in systems)
+    missing = f"the ablation (`mdann reproduce ablation`) has not yet evaluated both arms on the {names}"
     return _judge_paired(claim, rows, f"paired per-trajectory {_metric_name(rows)} ratio with/without, Wilcoxon signed-rank, "
                          f"p < {SIGNIFICANCE}", missing)
 
