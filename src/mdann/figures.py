@@ -278,8 +278,9 @@ def paired_ratio_figure(panels: Mapping[str, Mapping[str, np.ndarray]], path: Pa
     the per-pair ``log10`` error ratios (first arm over second; left of 0 favours the first), with the
     median marked. One statistic for every box: the distribution of paired ratios."""
     plt = _pyplot()
-    figure, axes = plt.subplots(1, len(panels), figsize=(5.0 * len(panels), 0.6 + 0.55 * max(len(c) for c in panels.values())),
-                                squeeze=False, sharey=True)
+    # constrained layout keeps the two-line title clear of the panels' titles (tight_layout did not)
+    figure, axes = plt.subplots(1, len(panels), figsize=(max(8.0, 5.0 * len(panels)), 1.5 + 0.55 * max(len(c) for c in panels.values())),
+                                squeeze=False, sharey=True, layout="constrained")
     for axis, (panel, comparisons) in zip(axes[0], panels.items()):
         labels = list(comparisons)[::-1]  # the first comparison on top
         data = [np.clip(np.asarray(comparisons[label], dtype=float), -12, 12) for label in labels]
@@ -291,7 +292,6 @@ def paired_ratio_figure(panels: Mapping[str, Mapping[str, np.ndarray]], path: Pa
         axis.grid(True, axis="x", alpha=0.3)
     figure.suptitle(f"{title}\npaired {metric} ratios per test trajectory and seed; left of 0 favours the first arm "
                     "(clipped to ±12)", fontsize=9)
-    figure.tight_layout()
     _save(figure, path)
     plt.close(figure)
 
