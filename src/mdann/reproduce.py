@@ -324,7 +324,10 @@ class MastTask:
 
     @property
     def reads(self) -> tuple[str, ...]:
-        return (self.path, *((str(control_file(Path(self.path))), str(control_checkpoint(Path(self.path)))) if self.control == "learned" else ()))
+        if self.control == "exact":
+            return (self.path,)
+        summary = Path(self.path)
+        return (self.path, str(control_file(summary)), str(control_checkpoint(summary)))
 
     def moved(self, old_root: str, new_root: str) -> MastTask:
         return dataclasses.replace(self, path=rebased(self.path, old_root, new_root), figures=rebased(self.figures, old_root, new_root))
