@@ -219,10 +219,10 @@ def write_weights_file(path: Path, header: dict[str, Any], tree) -> dict[str, An
     return header
 
 
-def read_weights_file(path: Path, file_format: str, version: int, what: str) -> tuple[dict[str, Any], bytes]:
+def read_weights_file(path: Path, file_format: str, version: int, what: str, checkpoint_hint: str) -> tuple[dict[str, Any], bytes]:
     """The header and the leaves' bytes of the weights-only file at ``path`` (:func:`write_weights_file`)
     of format ``file_format``, checked against the header's SHA-256; ``what`` names the kind of file
-    in the errors. A training checkpoint given instead is refused with a hint."""
+    in the errors. A training checkpoint given instead is refused with ``checkpoint_hint``."""
     if not path.is_file():
         raise MdannError(f"no {what} at {path}")
     with path.open("rb") as stream:
@@ -233,8 +233,7 @@ def read_weights_file(path: Path, file_format: str, version: int, what: str) -> 
     except (json.JSONDecodeError, UnicodeDecodeError):
         raise MdannError(f"{path} is not an mdann {what} (unreadable header)") from None
     if isinstance(header, dict) and header.get("format") == CHECKPOINT_FORMAT:
-        hint = "give its run directory, or export it with `mdann export`" if file_format == MODEL_FORMAT else f"give the {what} written when the training ended"
-        raise MdannError(f"{path} is a training checkpoint; {hint}")
+        raise MdannError(f"{path} is a training checkpoint; {checkpoint_hint}")
     if not isinstance(header, dict) or header.get("format") != file_format:
         raise MdannError(f"{path} is not an mdann {what}")
     if header.get("format_version") != version:
@@ -254,7 +253,7 @@ def read_model_header(path: str | Path) -> dict[str, Any] | None:
 
 
 def _read_model_file(path: Path) -> tuple[dict[str, Any], bytes]:
-    return read_weights_file(path, MODEL_FORMAT, MODEL_VERSION, "model file")
+    return read_weights_file(path, MODEL_FORMAT, MODEL_VERSION, "model file", "give its run directory, or export it with `mdann export`")
 
 
 def load_model(source: str | Path) -> tuple[AbstractDynamicsModel, dict[str, Any]]:

@@ -337,7 +337,8 @@ def load_control(path: str | Path) -> ControlTraining:
     """The learned control that :func:`save_control` wrote to ``path``, rebuilt from its settings and
     checked against its SHA-256: deploy ``training.network`` on ``training.mast`` without training."""
     path = Path(path)
-    header, leaves = read_weights_file(path, CONTROL_FORMAT, CONTROL_VERSION, "mast control file")
+    header, leaves = read_weights_file(path, CONTROL_FORMAT, CONTROL_VERSION, "mast control file",
+                                       "give the mast control file written when the training ended")
     params, static = eqx.partition(_initial_network(header["settings"]), eqx.is_inexact_array)
     params = deserialise_leaves(path, leaves, params)
     return ControlTraining(network=eqx.combine(params, static), history=header["history"], seconds=float(header["training_seconds"]),
