@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -22,7 +23,8 @@ from mdann.workers import TaskQueue
 from mdann.rollout import Dopri5, Integrator, RK4
 from mdann.report import _code_revisions, pending
 from mdann.runs import Layout, median_step_seconds, training_wall_time
-from mdann.checkpoint import CHECKPOINT, read_checkpoint_header
+from mdann.checkpoint import CHECKPOINT, load_model, read_checkpoint_header
+from mdann.models.lagrangian import body_masses
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -101,7 +103,7 @@ def test_more_seeds_are_trained_as_runs_of_their_own_beside_the_first(smoke_tabl
     key = EXPERIMENTS["table2"].settings[0].key
     layout = Layout(out)
     seed_zero = {name: (layout.run(EXPERIMENTS["table2"].settings[0], "node") / name).read_bytes() for name in ("history.jsonl", "metrics.json")}
-    assert main(["reproduce", "table2", "--preset", "smoke", "--out", str(out), "--seeds", "2", "--models", "node"]) == 0
+    assert main(["reproduce", "table2", "--preset", "smoke", "--out", str(out), "--seeds", "2", "--models", "node,clnn"]) == 0
     setting = EXPERIMENTS["table2"].settings[0]
     assert {name: (layout.run(setting, "node") / name).read_bytes() for name in seed_zero} == seed_zero
     assert [seed for seed, _ in layout.seed_runs(setting, "node")] == [0, 1]
@@ -109,7 +111,7 @@ def test_more_seeds_are_trained_as_runs_of_their_own_beside_the_first(smoke_tabl
     second = read_checkpoint_header(layout.run(setting, "node", 1) / CHECKPOINT)
     assert second["config"]["seed"] == 1 and second["config"]["seeds"] == 1 and second["step"] == preset("smoke").steps
     results = json.loads((out / "results.json").read_text())
-    for model in ("node",):
+    for model in ("node", "clnn"):
         per_seed = [json.loads((layout.run(setting, model, seed) / "metrics.json").read_text()) for seed in (0, 1)]
         entry = results["table2"][model]
         assert entry["seeds"] == [0, 1]
@@ -121,7 +123,19 @@ def test_more_seeds_are_trained_as_runs_of_their_own_beside_the_first(smoke_tabl
         assert per_seed[0][metric] != per_seed[1][metric]
     assert "mse_q_across_seeds" not in results["table2"]["mdann"]  # a method given one seed keeps one
     assert json.loads((out / "reproduce.json").read_text())["seeds"] == 2
-    assert "Across seeds" in (out / "report.md").read_text()
+    report = (out / "report.md").read_text()
+    assert "Across seeds" in report
+    # each seed's learned mass ratios, in results.json and in the report, are those of its own model file
+    learned = results["table2"]["clnn"]["mass_ratios_per_seed"]
+    row = next(line for line in report.splitlines() if line.startswith("| CLNN | 1 : 100 | "))
+    shown = dict(re.findall(r"seed (\d): 1\.000 : ([0-9.e+-]+)", row))
+    assert sorted(shown) == ["0", "1"]
+    for seed in (0, 1):
+        model, _ = load_model(layout.run(setting, "clnn", seed) / "model.eqx")
+        masses = body_masses(model, 2)
+        assert learned[seed] == pytest.approx((masses / masses[0]).tolist(), rel=1e-6)
+        assert float(shown[str(seed)]) == pytest.approx(masses[1] / masses[0], rel=1e-3)
+    assert "mass_ratios_per_seed" not in results["table2"]["node"]  # NODE learns no mass matrix
     # the model file of a run without its checkpoint (a fresh clone) scores it again, untrained
     run = layout.run(setting, "node", 1)
     metrics = json.loads((run / "metrics.json").read_text())

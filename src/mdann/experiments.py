@@ -338,6 +338,27 @@ def _across_seeds_markdown(cells: list[tuple[tuple[str, ...], str, dict[str, Any
     return lines + [""]
 
 
+def _ratios(values: Sequence[float], digits: str = ".4g") -> str:
+    return " : ".join(f"{value:{digits}}" for value in values)
+
+
+def _mass_ratio_markdown(cells: list[tuple[tuple[str, ...], str, dict[str, Any]]], columns: tuple[str, ...] = ("setting",)) -> list[str]:
+    """The mass ratios (each body's mass over the first body's) learned by each evaluated seed of the
+    ``(leading cells, method, entry)`` cells whose models learn a mass matrix, beside the true ones
+    (``columns`` naming the leading cells); nothing where no model learns one."""
+    learning = [(leading, method, entry) for leading, method, entry in cells if "mass_ratios" in entry]
+    if not learning:
+        return []
+    lines = ["Learned mass ratios (each body's mass over the first body's), by seed, for the models that learn a mass matrix:", "",
+             "| " + "".join(f"{column} | " for column in columns) + "method | true | learned |", "|---" * (len(columns) + 3) + "|"]
+    for leading, method, entry in learning:
+        learned = entry.get("mass_ratios_per_seed", [entry["mass_ratios"]["learned"]])
+        seeds = entry.get("seeds", [0])
+        by_seed = "; ".join(f"seed {seed}: {_ratios(ratios, '#.4g')}" for seed, ratios in zip(seeds, learned))
+        lines.append("| " + "".join(f"{cell} | " for cell in leading) + f"{_label(method, entry)} | {_ratios(entry['mass_ratios']['true'])} | {by_seed} |")
+    return lines + [""]
+
+
 PAIRED_NOTE = ("Paired comparisons (trajectory i of seed s of one method against the same trajectory and seed of the other; "
                "ratio = first / second, so below 1 favours the first; p: two-sided Wilcoxon signed-rank test of the log ratios):")
 BASELINE_COMPARISONS = tuple(("mdann", model, f"MDANN against {LABELS[model]}") for model in MODEL_ORDER if model != "mdann")
@@ -457,6 +478,7 @@ class MethodTable(AbstractExperiment):
         if seeds > 1:
             lines += _across_seeds_markdown([((), model, table.get(model, {})) for model in MODEL_ORDER], seeds, columns=(),
                                             note="; the table above shows the lowest seed's mean ± std over trajectories")
+        lines += _mass_ratio_markdown([((), model, table[model]) for model in MODEL_ORDER if model in table], columns=())
         if table.get("mdann", {}).get("paired"):
             lines += [PAIRED_NOTE, "", *_paired_markdown({self.setting.key: table["mdann"]["paired"]}, "setting"), ""]
         lines += [f"![{file}](figures/{file})" for file in files]
@@ -588,6 +610,9 @@ class ParameterSweep(AbstractExperiment):
                 cells.append(_value(floor.get(f"{value:g}", {}).get(name, {}).get("mse_e")))
                 lines.append(f"| {value:g} | " + " | ".join(cells) + " |")
             lines.append("")
+        lines += _mass_ratio_markdown([((f"{value:g}",), model, table[model][f"{value:g}"])
+                                       for value in values for model in MODEL_ORDER if f"{value:g}" in table.get(model, {})],
+                                      columns=(self.parameter,))
         paired = {key: entry["paired"] for key, entry in table.get("mdann", {}).items() if entry.get("paired")}
         if paired:
             lines += [PAIRED_NOTE, "", *_paired_markdown(paired, self.parameter), ""]
@@ -804,6 +829,8 @@ class AblationGrid(AbstractExperiment):
         if seeds > 1:
             lines += _across_seeds_markdown([((setting.key,), method, cells.get(method, {}).get(setting.key, {}))
                                              for setting in self.settings for method in ABLATION_ARMS], seeds)
+        lines += _mass_ratio_markdown([((setting.key,), method, cells[method][setting.key])
+                                       for setting in self.settings for method in ABLATION_ARMS if setting.key in cells.get(method, {})])
         lines += [PAIRED_NOTE, "", *_paired_markdown(table.get("paired", {}), "setting")]
         if not table.get("paired"):
             lines.append("| — | no pair of arms evaluated yet | | | | | | |")

@@ -39,7 +39,7 @@ KEY_ORDER = (
     "max_constraint_violation", "relative_error_geomean", "relative_error_geomean_100_steps", "relative_error_geomean_finzi",
     "energy_relative_error_geomean", "fallback_rollouts", "failed_rollouts", "flagged_trajectories", "integrator",
     "mass_ratios", "masses", "seeds", "mse_q_across_seeds", "mse_e_across_seeds", "mse_q_5s_across_seeds",
-    "mse_e_5s_across_seeds", "per_seed", "run", "trained_steps", "dataset_fingerprint",
+    "mse_e_5s_across_seeds", "per_seed", "mass_ratios_per_seed", "run", "trained_steps", "dataset_fingerprint",
 )
 
 
@@ -112,7 +112,8 @@ SEED_KEYS = ("mse_q", "mse_e", "mse_q_5s", "mse_e_5s")  # the errors summarized 
 def across_seeds(per_seed: list[Metrics], seeds: list[int]) -> dict[str, Any]:
     """The entries that summarize several seeds of one cell: mean ± std across seeds (population std)
     of each seed's trajectory-mean of :data:`SEED_KEYS`, each seed's own statistics, the pooled
-    failure counts and the largest constraint violation. A non-finite seed mean makes its summary ``inf``."""
+    failure counts, the largest constraint violation and, where every seed learned a mass matrix,
+    each seed's learned mass ratios. A non-finite seed mean makes its summary ``inf``."""
     summary: dict[str, Any] = {
         "seeds": list(seeds),
         "failed_rollouts": int(sum(m.failed_rollouts for m in per_seed)),
@@ -128,6 +129,9 @@ def across_seeds(per_seed: list[Metrics], seeds: list[int]) -> dict[str, Any]:
             mean = std = math.inf
         summary[f"{key}_across_seeds"] = {"mean": mean, "std": std}
     summary["per_seed"] = [{key: m.statistic(key).to_json() for key in SEED_KEYS} for m in per_seed]
+    ratios = [m.details.get("mass_ratios", {}).get("learned") for m in per_seed]
+    if all(ratio is not None for ratio in ratios):  # models with a learned mass matrix
+        summary["mass_ratios_per_seed"] = ratios
     return summary
 
 

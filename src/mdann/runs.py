@@ -232,7 +232,8 @@ def _extra_evaluations_across_seeds(evaluated: list[tuple[int, Path, dict[str, A
 def _single_run_entry(run: Path, metrics: dict[str, Any]) -> dict[str, Any]:
     """The results entry of one run directory from its ``metrics`` record, its other evaluations and its training summary."""
     entry: dict[str, Any] = {key: metrics[key] for key in TABLE_KEYS + SCALAR_KEYS if key in metrics}
-    for key in ("seeds", "mse_q_across_seeds", "mse_e_across_seeds", "mse_q_5s_across_seeds", "mse_e_5s_across_seeds", "per_seed"):
+    for key in ("seeds", "mse_q_across_seeds", "mse_e_across_seeds", "mse_q_5s_across_seeds", "mse_e_5s_across_seeds", "per_seed",
+                "mass_ratios_per_seed"):
         if key in metrics:  # a run of several seeds trained at once (mdann train --seeds)
             entry[key] = metrics[key]
     if "mass_ratios" in metrics:
