@@ -16,7 +16,7 @@ it reports, with nothing trained:
 Trained runs (`--runs`) are scored the same way: their window loss at each W is the level the excess
 must exceed for the loss to see the ratio.
 
-    python benchmarks/mass_ratio.py --data DIR [--runs RUN ...] [--json-out FILE] [--losses-only]
+    python benchmarks/mass_ratio.py --data DIR [--runs RUN ...] [--relative-ratios RHO ...] [--json-out FILE] [--losses-only]
 
 DIR is a coupled-pendulum dataset (`mdann simulate coupled-pendulum`, add `--param planar=true` for the
 planar variant). Prints markdown tables; `--json-out` also writes every number.
@@ -113,6 +113,8 @@ def main() -> None:
     parser.add_argument("--data", type=Path, required=True, help="a coupled-pendulum dataset directory")
     parser.add_argument("--runs", type=Path, nargs="*", default=[], help="trained run directories on that dataset")
     parser.add_argument("--windows", type=int, nargs="+", default=list(WINDOWS), help="window lengths in samples (SPEC: 5)")
+    parser.add_argument("--relative-ratios", type=float, nargs="+", default=list(RELATIVE_RATIOS), metavar="RHO",
+                        help="the factors ρ of the ratio family (the truth, ρ = 1, is always scored first)")
     parser.add_argument("--json-out", type=Path, help="also write every number to this JSON file")
     parser.add_argument("--losses-only", action="store_true", help="only the window losses of --runs (no ratio family, no test rollouts)")
     args = parser.parse_args()
@@ -134,7 +136,7 @@ def main() -> None:
             print(f"| {run.name} | {header['config']['model']} | {header['step']} | {ratio} | {losses} |", flush=True)
         return
     rows = []
-    for relative in RELATIVE_RATIOS:
+    for relative in [1.0, *sorted(r for r in set(args.relative_ratios) if r != 1.0)]:
         rows.append({"relative_ratio": relative, "ratio": true_ratio * relative, **score(true_dynamics(ratio_family(dataset, relative)), dataset, windows)})
     trained = []
     for run in args.runs:
