@@ -157,6 +157,13 @@ def test_an_ingredient_is_judged_by_the_ablations_paired_comparison():
     assert verdict(results(1.2, 1e-4, 0.8, 1e-3)) == f"{NOT_REPRODUCED} (double-pendulum-m2=100)"  # significant, the wrong way
     assert verdict(results(0.7, 1e-4, 0.8, 1e-3, seeds=1)) == f"{NOT_TESTABLE} (one seed so far)"
     assert verdict({}) == NOT_TESTABLE
+    # a verdict reached on some of the ablation's settings of the claim's systems names the others
+    only_100 = {"ablation": {"paired": {"double-pendulum-m2=100": results(0.7, 1e-4, 0.8, 1e-3)["ablation"]["paired"]["double-pendulum-m2=100"]}}}
+    assert verdict(only_100) == f"{REPRODUCED}; not yet evaluated on double-pendulum-m2=400"
+    coupled = {"ablation": {"paired": {"coupled-pendulum": [row("mdann", "mdann-global", 1.3, 1e-6, 3)]}}}
+    assert _by_claim(evaluate_claims(coupled, ["ablation"]), "MDANN's modular potential").verdict == (
+        f"{NOT_REPRODUCED} (coupled-pendulum); not yet evaluated on double-pendulum-m2=100, double-pendulum-m2=400")
+    assert verdict(coupled) == NOT_TESTABLE  # the coupled pendulum does not count for the claim about the double pendulum
     assert _by_claim(evaluate_claims({}, ["ablation"]), "Radial scaling").evidence.endswith("both arms on the double pendulum")
     modular = _by_claim(evaluate_claims({}, ["ablation"]), "MDANN's modular potential")
     assert modular.verdict == NOT_TESTABLE and modular.evidence.endswith("both arms on the coupled pendulum or the double pendulum")

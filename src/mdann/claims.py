@@ -25,7 +25,7 @@ from typing import Any
 
 from mdann import paper
 from mdann.catalog import LABELS, MODEL_NAMES
-from mdann.experiments import STIFFNESS_MASSES
+from mdann.experiments import EXPERIMENTS, STIFFNESS_MASSES
 
 REPRODUCED, NOT_REPRODUCED, NOT_TESTABLE = "reproduced", "not reproduced", "not testable here"
 TIGHT = "tight"
@@ -255,14 +255,20 @@ def _metric_name(rows: list[tuple[str, dict[str, Any]]]) -> str:
 
 def _ingredient(results: dict[str, Any], claim: str, first: str, second: str, systems: tuple[str, ...]) -> Claim:
     """An ingredient of MDANN judged by the ablation's paired comparison of arms ``first`` (with it)
-    and ``second`` (without) on every setting of ``systems``: it must lower the energy error on each."""
+    and ``second`` (without) on every setting of ``systems``: it must lower the energy error on each.
+    A verdict reached before every such setting of the ablation has the comparison names the ones missing."""
     paired = results.get("ablation", {}).get("paired", {})
     rows = [(key, c) for key, comparisons in paired.items() if key.startswith(systems)
             if (c := _comparison(comparisons, first, second, ENERGY_METRICS)) is not None]
     names = " or the ".join(system.replace("-", " ") for system in systems)
     missing = f"the ablation (`mdann reproduce ablation`) has not yet evaluated both arms on the {names}"
-    return _judge_paired(claim, rows, f"paired per-trajectory {_metric_name(rows)} ratio with/without, Wilcoxon signed-rank, "
-                         f"p < {SIGNIFICANCE}", missing)
+    judged = _judge_paired(claim, rows, f"paired per-trajectory {_metric_name(rows)} ratio with/without, Wilcoxon signed-rank, "
+                           f"p < {SIGNIFICANCE}", missing)
+    compared = {key for key, _ in rows}
+    waiting = [setting.key for setting in EXPERIMENTS["ablation"].settings if setting.key.startswith(systems) and setting.key not in compared]
+    if rows and waiting:
+        return dataclasses.replace(judged, verdict=f"{judged.verdict}; not yet evaluated on {', '.join(waiting)}")
+    return judged
 
 
 BASELINES = tuple(model for model in MODEL_NAMES if model != "mdann")
