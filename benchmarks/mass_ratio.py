@@ -163,9 +163,12 @@ def main() -> None:
         error = crossing(relative, mse_e, target)
         thresholds[label] = {"mse_e": target, "ratio_error": error}
         smallest = 100 * (min(r for r in relative if r > 1.0) - 1.0)
-        text = ("none of the tabulated ratios" if error is None else f"an error below {smallest:g} % (the smallest tabulated)"
-                if error == 0.0 else f"{100 * error:.3g} %")
-        print(f"MSE_E reaches {label}'s {target:g} J² at a ratio error of {text}")
+        if error is None:
+            print(f"MSE_E stays below {label}'s {target:g} J² at every tabulated ratio")
+        elif error == 0.0:
+            print(f"MSE_E exceeds {label}'s {target:g} J² already at the smallest tabulated ratio error, {smallest:g} %")
+        else:
+            print(f"MSE_E reaches {label}'s {target:g} J² at a ratio error of {100 * error:.3g} %")
     if args.json_out:
         _io.atomic_write_json(args.json_out, {
             "system": truth.parameters(), "integrator": TRAINING_INTEGRATOR.describe(), "windows": list(windows),
