@@ -14,19 +14,16 @@ Prints a markdown table.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
+
+from mdann.runs import readable_history
 
 
 def learned_ratios(history: Path) -> list[tuple[int, float, float]]:
-    """(step, lightest / heaviest learned mass, learning rate) for each logged row of ``history`` that has masses."""
-    rows = []
-    for line in history.read_text().splitlines():
-        if line.strip():
-            row = json.loads(line)
-            if "masses" in row:
-                rows.append((int(row["step"]), min(row["masses"]) / max(row["masses"]), float(row.get("lr", float("nan")))))
-    return rows
+    """(step, lightest / heaviest learned mass, learning rate) for each readable row of ``history`` that has masses
+    (a running training's half-written last line is skipped, as the report does)."""
+    return [(int(row["step"]), min(row["masses"]) / max(row["masses"]), float(row.get("lr", float("nan"))))
+            for row in readable_history(history) or [] if "masses" in row]
 
 
 def ratio_at(rows: list[tuple[int, float, float]], step: int) -> float | None:
