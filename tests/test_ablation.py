@@ -110,6 +110,31 @@ def test_the_ablation_collects_paired_differences_over_the_seeds_both_arms_have(
     assert (layout.figures / "ablation_paired.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_the_paired_figure_draws_each_comparison_on_its_own_labelled_row_in_every_panel(tmp_path, monkeypatch):
+    """A setting with fewer comparisons (the double pendulum while its arms train) keeps the rows and labels of
+    the others: each box's median lies on the row labelled with its comparison, in every panel."""
+    from mdann import figures
+
+    panels = {"coupled": {"p": np.full(5, -0.5), "q": np.full(5, 0.25), "r": np.full(5, 1.0)},
+              "double": {"r": np.full(5, 1.0), "q": np.full(5, 0.25)}}
+    medians = {"p": -0.5, "q": 0.25, "r": 1.0}
+    order, rows = figures.comparison_rows(panels)
+    assert order == ["p", "q", "r"] and rows["double"] == [(2, "q"), (1, "r")]
+    drawn = []
+    monkeypatch.setattr(figures, "_save", lambda figure, path: drawn.append(figure))
+    figures.paired_ratio_figure(panels, tmp_path / "paired.png", title="t", metric="MSE_E")
+    axes = drawn[0].axes
+    labels = {round(tick): text.get_text() for tick, text in zip(axes[0].get_yticks(), axes[0].get_yticklabels())}
+    assert labels == {3: "p", 2: "q", 1: "r"}
+    for axis, panel in zip(axes, panels):
+        found = {}
+        for line in axis.get_lines():  # a horizontal box's median: a vertical segment as tall as the box (0.5)
+            x, y = np.asarray(line.get_xdata(), float), np.asarray(line.get_ydata(), float)
+            if x.size == 2 and x[0] == x[1] and 0.4 < abs(y[1] - y[0]) < 0.6:  # not the zero line (axes height)
+                found[labels[round(y.mean())]] = x[0]
+        assert found == {label: medians[label] for label in panels[panel]}
+
+
 def test_mdann_is_compared_with_each_baseline_by_paired_differences_in_the_tables_and_the_sweep(tmp_path, write_metrics):
     """Table 2's and the sweep's MDANN entries carry its paired comparison with each baseline evaluated
     beside it (scipy's Wilcoxon test of the log ratios, computed here directly), and the claims table

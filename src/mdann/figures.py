@@ -276,24 +276,35 @@ def stiffness_figure(
 def paired_ratio_figure(panels: Mapping[str, Mapping[str, np.ndarray]], path: Path, *, title: str, metric: str) -> None:
     """The ablation's paired comparisons: per panel (a setting), one horizontal box per comparison of
     the per-pair ``log10`` error ratios (first arm over second; left of 0 favours the first), with the
-    median marked. One statistic for every box: the distribution of paired ratios."""
+    median marked. One statistic for every box: the distribution of paired ratios. Each comparison keeps
+    its own row in every panel (a panel that lacks it leaves the row empty), so one set of labels serves all."""
     plt = _pyplot()
+    order, rows = comparison_rows(panels)
     # constrained layout keeps the two-line title clear of the panels' titles (tight_layout did not)
-    figure, axes = plt.subplots(1, len(panels), figsize=(max(8.0, 5.0 * len(panels)), 1.5 + 0.55 * max(len(c) for c in panels.values())),
+    figure, axes = plt.subplots(1, len(panels), figsize=(max(8.0, 5.0 * len(panels)), 1.5 + 0.55 * len(order)),
                                 squeeze=False, sharey=True, layout="constrained")
     for axis, (panel, comparisons) in zip(axes[0], panels.items()):
-        labels = list(comparisons)[::-1]  # the first comparison on top
-        data = [np.clip(np.asarray(comparisons[label], dtype=float), -12, 12) for label in labels]
-        axis.boxplot(data, orientation="horizontal", widths=0.5, showfliers=True, flierprops={"markersize": 2, "alpha": 0.5})
+        data = [np.clip(np.asarray(comparisons[label], dtype=float), -12, 12) for _, label in rows[panel]]
+        axis.boxplot(data, positions=[position for position, _ in rows[panel]], orientation="horizontal", widths=0.5,
+                     showfliers=True, flierprops={"markersize": 2, "alpha": 0.5})
         axis.axvline(0.0, color="0.3", lw=0.8)
-        axis.set_yticks(range(1, len(labels) + 1), labels, fontsize=7)
         axis.set_xlabel("log10 ratio, first arm / second", fontsize=8)
         axis.set_title(panel, fontsize=9)
         axis.grid(True, axis="x", alpha=0.3)
+    axes[0][0].set_yticks(range(len(order), 0, -1), order, fontsize=7)  # the axes share y: labelled once
+    axes[0][0].set_ylim(0.5, len(order) + 0.5)
     figure.suptitle(f"{title}\npaired {metric} ratios per test trajectory and seed; left of 0 favours the first arm "
                     "(clipped to ±12)", fontsize=9)
     _save(figure, path)
     plt.close(figure)
+
+
+def comparison_rows(panels: Mapping[str, Mapping[str, Any]]) -> tuple[list[str], dict[str, list[tuple[int, str]]]]:
+    """The rows of :func:`paired_ratio_figure`: every panel's comparisons, each once, top to bottom in the order they
+    first appear, and for each panel its comparisons as ``(row, label)``, the top row ``len(order)``."""
+    order = list(dict.fromkeys(label for comparisons in panels.values() for label in comparisons))
+    row = {label: len(order) - index for index, label in enumerate(order)}
+    return order, {panel: [(row[label], label) for label in order if label in comparisons] for panel, comparisons in panels.items()}
 
 
 def _mast_segments(mast, q: np.ndarray) -> list[np.ndarray]:
