@@ -95,7 +95,7 @@ def main() -> None:
         fall = "—" if earlier is None else f"{100 * (1 - end_ratio / earlier):.1f} %"
         print(f"| {label(run)} | " + " | ".join(cells) + f" | {fall} | {end_lr:.2g} |")
     if args.travel:
-        bounds = [0] + args.steps
+        bounds = [min(rows[0][0] for rows in histories.values())] + args.steps  # the travel starts at the first logged step
         print("\nTravel of the heaviest body's log-mass per summed learning rate:\n")
         print("| run | " + " | ".join(f"steps {a}–{b}" for a, b in zip(bounds, bounds[1:])) + " |")
         print("|---|" + "---|" * len(args.steps))
