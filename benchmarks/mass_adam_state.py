@@ -17,8 +17,8 @@ with the parameters held at the checkpoint (the batches' noise alone), and along
 
 RUN is a training run's directory (`results/paper/runs/coupled-pendulum/mdann`), DIR its dataset, SCRATCH a new
 directory for the retraining (given again, a retraining there is continued). One-seed CLNN or MDANN trainings with a
-fixed-step integrator only. Prints a markdown table; MDANN on the coupled pendulum to step 2000 takes about 30 min of
-one core.
+fixed-step integrator only. Prints a markdown table; MDANN on the coupled pendulum to step 2000 took 45 min beside a
+two-worker training run on 2 cores.
 """
 
 from __future__ import annotations
