@@ -66,7 +66,11 @@ def main() -> None:
     atomic_write_json(args.out / "intervention.json",
         {"script": "benchmarks/initial_force_scale.py", "original_run": str(args.run), "initial_term_weights_factor": args.factor,
          "note": "run.json's config is the original run's; the term weights c_i, c_ij started at 0.5 times the factor"})
-    train(dataset, config, args.out, resume=(args.out / CHECKPOINT).exists(), until=args.until, report=lambda _: None, progress=False)
+    try:
+        train(dataset, config, args.out, resume=(args.out / CHECKPOINT).exists(), until=args.until, report=lambda _: None,
+              progress=False)
+    except KeyboardInterrupt:
+        raise SystemExit(f"stopped; {args.out / CHECKPOINT} holds the retraining, continued when given again") from None
     stops = [stop for stop in STOPS if stop <= args.until]
     print(f"{args.run} again with the initial term weights ×{args.factor:g}, to step {args.until}\n")
     starts = ["start"] + [str(stop) for stop in stops[:-1]]
