@@ -12,7 +12,8 @@ learned light-to-heavy ratio, beside the original run's.
 
 RUN is an MDANN run's directory (modular potential), DIR its dataset, SCRATCH a new directory for the retraining
 (given again, the retraining is continued; its `intervention.json` records the factor, as its `run.json` holds the
-original configuration). Steps 0–1000 of the coupled pendulum take about 10 min alone on 2 cores.
+original configuration). Steps 0–1000 of the coupled pendulum took about 25 min beside a two-worker training run
+on 2 cores.
 """
 
 from __future__ import annotations
