@@ -28,51 +28,27 @@ import argparse
 import json
 from pathlib import Path
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from scipy import stats
 
 from initial_force_scale import scaled_initial_terms
-from mass_adam_state import Batches
+from mass_adam_state import Batches, frozen_losses_and_gradients
 from mass_ratio_history import heavy_log_mass_travel, label
 from mdann import runtime
 from mdann.config import TrainConfig
 from mdann.data import load_dataset
-from mdann.models import ConstrainedLagrangian, trainable_mask
+from mdann.models import ConstrainedLagrangian
 from mdann.rollout import make_integrator
 from mdann.runs import readable_history
 from mdann.train import build_model
-from mdann.windows import window_losses
 
 
 def potential_force_rms(potential, positions: jax.Array) -> float:
     """Root mean square over states, bodies and axes of the force −∇V of ``potential`` at ``positions``."""
-    forces = jax.vmap(jax.grad(lambda q: potential(q)))(positions)
+    forces = jax.vmap(jax.grad(potential))(positions)
     return float(jnp.sqrt(jnp.mean(forces**2)))
-
-
-def first_gradients(model: ConstrainedLagrangian, batches: Batches, integrator, count: int) -> tuple[float, np.ndarray, np.ndarray]:
-    """Mean loss, each batch's log-mass gradient ``(count, bodies)`` and whole-gradient norm ``(count,)`` over the
-    first ``count`` training batches, all at ``model``'s (initial) parameters."""
-    params, static = eqx.partition(model, trainable_mask(model))
-
-    @eqx.filter_jit
-    def value_and_gradient(params, q, v):
-        def loss(p):
-            return jnp.mean(window_losses(eqx.combine(p, static), q, v, batches.times, integrator, batches.scale_q, batches.scale_v))
-        value, grad = eqx.filter_value_and_grad(loss)(params)
-        norm = jnp.sqrt(sum(jnp.sum(leaf**2) for leaf in jax.tree_util.tree_leaves(grad)))
-        return value, grad.mass.log_mass, norm
-
-    losses, mass_grads, norms = [], [], []
-    for step in range(count):
-        value, mass_grad, norm = value_and_gradient(params, *batches.at(step))
-        losses.append(float(value))
-        mass_grads.append(np.asarray(mass_grad))
-        norms.append(float(norm))
-    return float(np.mean(losses)), np.stack(mass_grads), np.asarray(norms)
 
 
 def logged_gradient_norm(history: Path, step: int) -> float | None:
@@ -113,7 +89,8 @@ def main() -> None:
         batches = Batches(config, dataset)
         integrator = make_integrator("rk4", substeps=config.substeps)
         force = potential_force_rms(model.potential, batches.at(0)[0][:, 0])
-        loss, mass_grads, norms = first_gradients(model, batches, integrator, args.batches)
+        losses, mass_grads, norms = frozen_losses_and_gradients(model, batches, integrator, 0, args.batches)
+        loss = float(losses.mean())
         body = heavy if heavy is not None else int(np.argmax(np.sqrt((mass_grads**2).mean(axis=0))))
         mass_rms = float(np.sqrt(np.mean(mass_grads[:, body] ** 2)))
         norm_rms = float(np.sqrt(np.mean(norms**2)))

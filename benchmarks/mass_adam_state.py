@@ -82,16 +82,26 @@ class Batches:
 def frozen_gradients(model, batches: Batches, integrator: Integrator, step: int, count: int) -> np.ndarray:
     """Each body's log-mass gradient of the training loss for the ``count`` batches from ``step`` on, all at
     ``model``'s parameters: the batches' noise alone. Shape (count, bodies)."""
+    return frozen_losses_and_gradients(model, batches, integrator, step, count)[1]
+
+
+def frozen_losses_and_gradients(model, batches: Batches, integrator: Integrator, step: int,
+                                count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For the ``count`` batches from ``step`` on, all at ``model``'s parameters: each batch's training loss
+    ``(count,)``, each body's log-mass gradient ``(count, bodies)`` and the whole gradient's norm ``(count,)``."""
     params, static = eqx.partition(model, trainable_mask(model))
 
     @eqx.filter_jit
-    def gradient(params, q, v):
+    def value_and_gradient(params, q, v):
         def loss(p):
             model = eqx.combine(p, static)
             return jnp.mean(window_losses(model, q, v, batches.times, integrator, batches.scale_q, batches.scale_v))
-        return eqx.filter_grad(loss)(params).mass.log_mass
+        value, grad = eqx.filter_value_and_grad(loss)(params)
+        norm = jnp.sqrt(sum(jnp.sum(leaf**2) for leaf in jax.tree_util.tree_leaves(grad)))
+        return value, grad.mass.log_mass, norm
 
-    return np.stack([np.asarray(gradient(params, *batches.at(step + offset))) for offset in range(count)])
+    results = [value_and_gradient(params, *batches.at(step + offset)) for offset in range(count)]
+    return tuple(np.stack([np.asarray(result[part]) for result in results]) for part in range(3))
 
 
 def trajectory_gradients(model, opt_state, guard: Guard, config: TrainConfig, batches: Batches, integrator: Integrator,
