@@ -43,19 +43,21 @@ def main() -> None:
     args = parser.parse_args()
     if len(args.first) != len(args.second):
         raise SystemExit(f"--first has {len(args.first)} runs and --second {len(args.second)}: they are paired one to one")
+    errors = {(run, label): per_trajectory(run, metrics_file, metric)
+              for run in (*args.first, *args.second) for label, metrics_file, metric in METRICS}
     print(f"| run | {' | '.join(f'{label}: mean | median' for label, _, _ in METRICS)} |")
     print("|---|" + "---|---|" * len(METRICS))
     for name, runs in zip(args.names, (args.first, args.second)):
         for run in runs:
             cells = []
-            for _, metrics_file, metric in METRICS:
-                values = np.asarray(per_trajectory(run, metrics_file, metric))
+            for label, _, _ in METRICS:
+                values = np.asarray(errors[run, label])
                 cells += [f"{values.mean():.3g}", f"{np.median(values):.3g}"]
             print(f"| {name} (`{run}`) | " + " | ".join(cells) + " |")
     print()
-    for label, metrics_file, metric in METRICS:
-        first = [per_trajectory(run, metrics_file, metric) for run in args.first]
-        second = [per_trajectory(run, metrics_file, metric) for run in args.second]
+    for label, _, _ in METRICS:
+        first = [errors[run, label] for run in args.first]
+        second = [errors[run, label] for run in args.second]
         comparison = paired_comparison(first, second)
         if comparison is None:
             raise SystemExit(f"{label}: the paired runs hold different numbers of test trajectories")
