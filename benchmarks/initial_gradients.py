@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import stats
 
-from initial_force_scale import scaled_initial_terms
+from initial_force_scale import gentler_start
 from mass_adam_state import Batches, frozen_losses_and_gradients
 from mass_ratio_history import heavy_log_mass_travel, label
 from mdann import runtime
@@ -82,8 +82,7 @@ def main() -> None:
         config = TrainConfig(**json.loads((run / "run.json").read_text())["config"])
         if config.integrator != "rk4" or config.seeds != 1:
             raise SystemExit(f"{run}: this analysis covers one-seed trainings with the fixed-step rk4 integrator")
-        model = build_model(config, dataset) if args.initial_terms_factor is None else \
-            scaled_initial_terms(build_model, args.initial_terms_factor)(config, dataset)
+        model = build_model(config if args.initial_terms_factor is None else gentler_start(config, args.initial_terms_factor), dataset)
         if not isinstance(model, ConstrainedLagrangian):
             raise SystemExit(f"{run}: {config.model} has no learned mass")
         batches = Batches(config, dataset)

@@ -71,6 +71,26 @@ def test_mdann_options_change_the_network():
         make_model("hnn", system, 3, key=jax.random.PRNGKey(0))
 
 
+def test_initial_term_weight_starts_the_potential_and_its_force_proportionally_gentler():
+    """``initial_term_weight`` sets where c_i, c_ij start; the networks (same key) are unchanged, so the
+    fresh potential and its force are the default's times weight / 0.5 (V is linear in the weights)."""
+    system = CoupledPendulum()
+    build = lambda **options: make_model("mdann", system, 3, key=jax.random.PRNGKey(0), dtype=jnp.float64,  # noqa: E731
+                                         normalization=NORMALIZATION, options=options)
+    plain, gentle = build(), build(initial_term_weight="0.05")
+    np.testing.assert_array_equal(gentle.potential.body_weights, [0.05] * 3)
+    np.testing.assert_array_equal(gentle.potential.pair_weights, [0.05] * 3)
+    q = jax.random.normal(jax.random.PRNGKey(3), (3, 3))
+    np.testing.assert_allclose(gentle.potential(q), 0.1 * plain.potential(q), rtol=1e-12)
+    np.testing.assert_allclose(jax.grad(gentle.potential)(q), 0.1 * jax.grad(plain.potential)(q), rtol=1e-10, atol=1e-14)
+    assert bool(jnp.all(trainable_mask(gentle).potential.body_weights))  # still trained from there
+    for bad in ("0", "-0.5", "nan"):
+        with pytest.raises(mdann.ConfigurationError, match="initial_term_weight must be a positive number"):
+            build(initial_term_weight=bad)
+    with pytest.raises(mdann.ConfigurationError, match="initial_term_weight needs the modular potential"):
+        build(potential="global", initial_term_weight="0.05")
+
+
 def test_parameter_counts_match_the_spec_and_exclude_frozen_parts():
     system = CoupledPendulum()
     counts = {name: parameter_count(make_model(name, system, 3, key=jax.random.PRNGKey(0), normalization=NORMALIZATION)) for name in models.MODELS}

@@ -120,6 +120,7 @@ def build_mdann(
     input_norm: bool = True,
     activation: str = "tanh",
     potential: str = "modular",
+    initial_term_weight: float = 0.5,
 ):
     bodies, dim = _system_shape(system, dim)
     if activation not in ("tanh", "srelu", "s2relu"):
@@ -128,6 +129,8 @@ def build_mdann(
         raise ConfigurationError(f"scales must be positive numbers, got {scales!r}")
     if potential not in POTENTIAL_KINDS:
         raise ConfigurationError(f"unknown potential {potential!r}; choose from {', '.join(POTENTIAL_KINDS)}")
+    if not (np.isfinite(initial_term_weight) and initial_term_weight > 0):
+        raise ConfigurationError(f"initial_term_weight must be a positive number, got {initial_term_weight!r}")
     center, spread = (np.zeros(dim), 1.0) if (normalization is None or not input_norm) else normalization
     mass_key, potential_key = jax.random.split(key)
     common = dict(width=width, depth=depth, scales=tuple(scales), inverse_scale_output=inverse_scale_output, activation=activation,
@@ -135,9 +138,11 @@ def build_mdann(
     if potential == "global":
         if per_body_nets:
             raise ConfigurationError("per_body_nets=true needs the modular potential; potential=global has one term")
+        if initial_term_weight != 0.5:
+            raise ConfigurationError("initial_term_weight needs the modular potential; potential=global has no term weights")
         network = MultiscaleGlobalPotential(bodies, dim, **common)
     else:
-        network = MultiscaleModularPotential(bodies, dim, per_body_nets=per_body_nets, **common)
+        network = MultiscaleModularPotential(bodies, dim, per_body_nets=per_body_nets, initial_term_weight=initial_term_weight, **common)
     return ConstrainedLagrangian(_mass(system, bodies, dim, mass, full_mass, mass_key, dtype), network, cast_floating(system, dtype))
 
 

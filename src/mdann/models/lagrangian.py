@@ -107,7 +107,9 @@ class MultiscaleModularPotential(eqx.Module):
 
     with ``x̃ = (x − μ)/σ`` a fixed normalization from the training positions. The K subnetworks of
     each kind are stacked and evaluated by one ``vmap`` (a few batched matrix products). With
-    ``per_body_nets`` each body (each pair) has its own stack; otherwise one stack is shared.
+    ``per_body_nets`` each body (each pair) has its own stack; otherwise one stack is shared. The
+    term weights ``c_i``, ``c_ij`` are trained and start at ``initial_term_weight`` (0.5, the paper's
+    protocol; a smaller value starts the potential, and its force, proportionally gentler).
     """
 
     body_nets: ResidualSubnet
@@ -136,6 +138,7 @@ class MultiscaleModularPotential(eqx.Module):
         spread: Any,
         key: PRNGKeyArray,
         dtype=jnp.float32,
+        initial_term_weight: float = 0.5,
     ):
         body_key, pair_key = jax.random.split(key)
         self.scales = tuple(float(a) for a in scales)
@@ -151,8 +154,8 @@ class MultiscaleModularPotential(eqx.Module):
 
         self.body_nets = stack(bodies, dim, body_key)
         self.pair_nets = stack(len(self.pairs), 2 * dim, pair_key) if self.pairs else None
-        self.body_weights = jnp.full((bodies,), 0.5, dtype)
-        self.pair_weights = jnp.full((len(self.pairs),), 0.5, dtype)
+        self.body_weights = jnp.full((bodies,), initial_term_weight, dtype)
+        self.pair_weights = jnp.full((len(self.pairs),), initial_term_weight, dtype)
         self.center = Frozen(jnp.asarray(center, dtype))
         self.spread = Frozen(jnp.asarray(spread, dtype))
 
