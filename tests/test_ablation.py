@@ -83,7 +83,7 @@ def test_the_ablation_collects_paired_differences_over_the_seeds_both_arms_have(
     setting = experiment.settings[1]
     rng = np.random.default_rng(1)
     values = {}
-    for method, seeds in (("mdann", (0, 1)), ("mdann-single-scale", (0, 1, 2)), ("mdann-global", (0,))):
+    for method, seeds in (("mdann", (0, 1)), ("mdann-single-scale", (0, 1, 2)), ("mdann-global", (0,)), ("clnn", (1, 2))):
         for seed in seeds:
             values[method, seed] = write_metrics(layout.run(setting, method, seed), list(10 ** rng.normal(size=5)))
     table, pairs = experiment.collect(layout, None)
@@ -94,7 +94,11 @@ def test_the_ablation_collects_paired_differences_over_the_seeds_both_arms_have(
     assert scale["median_ratio"] == pytest.approx(10 ** np.median(expected))
     assert rows["mdann", "mdann-global", "mse_q"]["pairs"] == 5
     assert ("mdann-global", "mdann-global-single-scale", "mse_e") not in rows  # an arm not evaluated
-    assert set(table["cells"]) == {"mdann", "mdann-single-scale", "mdann-global"}
+    beside_clnn = rows["mdann-single-scale", "clnn", "mse_e"]  # the tables' CLNN runs of the setting, where they exist
+    assert beside_clnn["seeds"] == [1, 2] and beside_clnn["comparison"] == "modular potential, one scale, against CLNN"
+    expected = np.log10(np.concatenate([values["mdann-single-scale", s] for s in (1, 2)]) / np.concatenate([values["clnn", s] for s in (1, 2)]))
+    assert beside_clnn["median_ratio"] == pytest.approx(10 ** np.median(expected))
+    assert set(table["cells"]) == {"mdann", "mdann-single-scale", "mdann-global"}  # CLNN is not an arm
     text = "\n".join(experiment.markdown(table, [], 3, {"mdann-global-single-scale": {setting.key: "not started"}}, {}, None))
     assert "| double-pendulum-m2=100 | scales 1…16 against one scale, modular potential | MSE_E | 2 | 10 |" in text
     across = table["cells"]["mdann-single-scale"][setting.key]["mse_e_across_seeds"]  # three seeds; MDANN has two, the global arm one

@@ -11,6 +11,8 @@ The rules (also printed under the table, :data:`RULES`):
   an error of its own, the exact dynamics' floor, that hides the better models' errors);
 - an ingredient of MDANN (radial scaling, the modular potential) is judged by the ablation's paired
   per-trajectory comparison with and without it: median ratio below 1 at p < 0.05, two or more seeds;
+  MDANN's lead over CLNN is credited to the radial scaling only where the single-scale arm does not
+  beat CLNN by the same test;
 - "MDANN outperforms the baselines" is judged the same way, by MDANN's paired comparison with each
   baseline on each setting, in MSE_q and in MSE_E.
 
@@ -35,9 +37,9 @@ RULES = (
     "(matching or beating it); a ranking or trend when it holds for every evaluated seed's mean; energy errors come "
     "from the tight solver where a cell has it, since the protocol's solver alone leaves the exact dynamics' floor in "
     "every entry; an ingredient of MDANN when the ablation's paired per-trajectory comparison with and without it favours it at "
-    "p < 0.05 (Wilcoxon signed-rank, two or more seeds), and MDANN's lead over the baselines by the same test of MDANN against "
-    "each of them. Means are over test trajectories; with several seeds, the mean across "
-    "seeds of each seed's mean."
+    "p < 0.05 (Wilcoxon signed-rank, two or more seeds), MDANN's lead over the baselines by the same test of MDANN against "
+    "each of them, and that lead is credited to the radial scaling only where the single-scale arm does not beat CLNN by "
+    "that test. Means are over test trajectories; with several seeds, the mean across seeds of each seed's mean."
 )
 
 
@@ -226,6 +228,17 @@ def _comparison(rows: list[dict[str, Any]], first: str, second: str, metrics: tu
     return next((found[metric] for metric in metrics if metric in found), None)
 
 
+def _paired_evidence(rows: list[tuple[str, dict[str, Any]]]) -> str:
+    """The paired comparisons ``rows`` (label, comparison) in words: median ratio, share of pairs, p, seeds."""
+    return "; ".join(f"{label}: median ratio {c['median_ratio']:.3g}, lower in {100 * c['share_lower']:.0f} % of {c['pairs']} pairs, "
+                     f"p = {c['p_value']:.2g} ({len(c['seeds'])} seed(s))" for label, c in rows)
+
+
+def _favours_first(comparison: dict[str, Any]) -> bool:
+    """Whether a paired comparison favours its first method: median ratio below 1 at p < :data:`SIGNIFICANCE`."""
+    return comparison["median_ratio"] < 1 and comparison["p_value"] < SIGNIFICANCE
+
+
 def _judge_paired(claim: str, rows: list[tuple[str, dict[str, Any]]], statistic: str, missing: str) -> Claim:
     """A claim that ``first`` beats ``second`` in every paired comparison of ``rows`` (label, comparison):
     reproduced when each has its median ratio below 1 at Wilcoxon p < 0.05 with two or more seeds; not
@@ -233,10 +246,9 @@ def _judge_paired(claim: str, rows: list[tuple[str, dict[str, Any]]], statistic:
     when there is no comparison at all)."""
     if not rows:
         return Claim(claim, missing, "—", NOT_TESTABLE)
-    evidence = "; ".join(f"{label}: median ratio {c['median_ratio']:.3g}, lower in {100 * c['share_lower']:.0f} % of {c['pairs']} pairs, "
-                         f"p = {c['p_value']:.2g} ({len(c['seeds'])} seed(s))" for label, c in rows)
+    evidence = _paired_evidence(rows)
     enough = [(label, c) for label, c in rows if len(c["seeds"]) >= 2]
-    helped = [c["median_ratio"] < 1 and c["p_value"] < SIGNIFICANCE for _, c in enough]
+    helped = [_favours_first(c) for _, c in enough]
     if not enough:
         verdict = f"{NOT_TESTABLE} (one seed so far)"
     elif not all(helped):
@@ -315,8 +327,34 @@ def _outperforms_at_every_mass(results: dict[str, Any]) -> Claim:
 
 
 def _radial_scaling(results: dict[str, Any]) -> Claim:
-    return _ingredient(results, "Radial scaling (scales 1…16) is what lets MDANN learn fast subprocesses (the stiff double pendulum)",
+    return _ingredient(results, "Radial scaling (scales 1…16) improves MDANN's learning of fast subprocesses (the stiff double pendulum)",
                        "mdann", "mdann-single-scale", ("double-pendulum",))
+
+
+def _lead_needs_radial_scaling(results: dict[str, Any]) -> Claim:
+    """MDANN's lead over CLNN on the stiff double pendulum credited to its radial scaling, as the paper credits
+    the multiscale module: judged by the single-scale MDANN against CLNN (paired, energy error). Reproduced
+    when, on every double-pendulum setting compared, the arm without the radial scaling does not beat CLNN;
+    not reproduced where it does, since there the lead stands without the radial scaling."""
+    claim = "MDANN's lead over CLNN on the stiff double pendulum comes from its radial scaling (without it, no lead)"
+    paired = results.get("ablation", {}).get("paired", {})
+    rows = [(f"{key}, single-scale MDANN against CLNN", c) for key, comparisons in paired.items() if key.startswith("double-pendulum")
+            if (c := _comparison(comparisons, "mdann-single-scale", "clnn", ENERGY_METRICS)) is not None]
+    if not rows:
+        return Claim(claim, "the ablation has not yet set its single-scale arm beside CLNN on the double pendulum", "—", NOT_TESTABLE)
+    statistic = (f"paired per-trajectory ratio single-scale MDANN / CLNN ({_metric_name(rows)}), Wilcoxon signed-rank, p < {SIGNIFICANCE}; "
+                 "a lead without the radial scaling refutes the claim")
+    enough = [(label, c) for label, c in rows if len(c["seeds"]) >= 2]
+    if not enough:
+        return Claim(claim, _paired_evidence(rows), statistic, f"{NOT_TESTABLE} (one seed so far)")
+    leads = [label.split(",")[0] for label, c in enough if _favours_first(c)]
+    verdict = f"{NOT_REPRODUCED}: without the radial scaling MDANN still beats CLNN ({', '.join(leads)})" if leads else REPRODUCED
+    compared = {label.split(",")[0] for label, _ in enough}
+    waiting = [setting.key for setting in EXPERIMENTS["ablation"].settings
+               if setting.key.startswith("double-pendulum") and setting.key not in compared]
+    if waiting:
+        verdict = f"{verdict}; not yet evaluated on {', '.join(waiting)}"
+    return Claim(claim, _paired_evidence(rows), statistic, verdict)
 
 
 def _modularity(results: dict[str, Any]) -> Claim:
@@ -368,7 +406,7 @@ def evaluate_claims(results: dict[str, Any], experiments: list[str]) -> list[Cla
     if "stiffness" in experiments or "ablation" in experiments:
         claims.append(_radial_scaling(results))
     if "ablation" in experiments:
-        claims.append(_modularity(results))
+        claims += [_lead_needs_radial_scaling(results), _modularity(results)]
     if "table3" in experiments:
         claims += _mast(results)
     return claims
