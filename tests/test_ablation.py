@@ -98,6 +98,7 @@ def test_the_ablation_collects_paired_differences_over_the_seeds_both_arms_have(
     assert beside_clnn["seeds"] == [1, 2] and beside_clnn["comparison"] == "modular potential, one scale, against CLNN"
     expected = np.log10(np.concatenate([values["mdann-single-scale", s] for s in (1, 2)]) / np.concatenate([values["clnn", s] for s in (1, 2)]))
     assert beside_clnn["median_ratio"] == pytest.approx(10 ** np.median(expected))
+    assert rows["mdann", "clnn", "mse_e"]["seeds"] == [1]  # MDANN beside CLNN too, over the one seed both have
     assert set(table["cells"]) == {"mdann", "mdann-single-scale", "mdann-global"}  # CLNN is not an arm
     text = "\n".join(experiment.markdown(table, [], 3, {"mdann-global-single-scale": {setting.key: "not started"}}, {}, None))
     assert "| double-pendulum-m2=100 | scales 1…16 against one scale, modular potential | MSE_E | 2 | 10 |" in text

@@ -169,25 +169,31 @@ def test_an_ingredient_is_judged_by_the_ablations_paired_comparison():
     assert modular.verdict == NOT_TESTABLE and modular.evidence.endswith("both arms on the coupled pendulum or the double pendulum")
 
 
-def test_the_lead_over_clnn_is_credited_to_radial_scaling_only_where_the_single_scale_arm_does_not_lead_too():
-    def results(ratio_100, p_100, seeds=3, at_400=None):
-        paired = {"double-pendulum-m2=100": [_paired("mdann-single-scale", "clnn", "mse_e_tight", ratio_100, p_100, seeds)]}
-        if at_400 is not None:
-            paired["double-pendulum-m2=400"] = [_paired("mdann-single-scale", "clnn", "mse_e_tight", *at_400)]
+def test_the_lead_over_clnn_is_credited_to_radial_scaling_only_where_mdann_leads_and_the_single_scale_arm_does_not():
+    def against_clnn(without: tuple, lead: tuple = (0.03, 1e-50)) -> list[dict]:
+        """MDANN's and the single-scale arm's paired comparisons with CLNN: (median ratio, p[, seeds]) each."""
+        return [_paired("mdann", "clnn", "mse_e_tight", *lead), _paired("mdann-single-scale", "clnn", "mse_e_tight", *without)]
+
+    def results(at_100: list, at_400: list | None = None):
+        paired = {"double-pendulum-m2=100": at_100} | ({} if at_400 is None else {"double-pendulum-m2=400": at_400})
         return {"ablation": {"paired": paired}}
 
     def judged(r):
         return _by_claim(evaluate_claims(r, ["ablation"]), "MDANN's lead over CLNN")
 
-    lead = judged(results(0.07, 1e-40, at_400=(0.5, 1e-3)))
-    assert lead.verdict == (f"{NOT_REPRODUCED}: without the radial scaling MDANN still beats CLNN "
+    kept = judged(results(against_clnn((0.07, 1e-40)), against_clnn((0.5, 1e-3))))
+    assert kept.verdict == (f"{NOT_REPRODUCED}: without the radial scaling MDANN still beats CLNN "
                             "(double-pendulum-m2=100, double-pendulum-m2=400)")
-    assert "double-pendulum-m2=100, single-scale MDANN against CLNN: median ratio 0.07" in lead.evidence
-    assert judged(results(1.3, 1e-4, at_400=(0.9, 0.4))).verdict == REPRODUCED  # behind CLNN, or no significant lead
-    assert judged(results(1.3, 1e-4)).verdict == f"{REPRODUCED}; not yet evaluated on double-pendulum-m2=400"
-    assert judged(results(0.07, 1e-40, seeds=1)).verdict == f"{NOT_TESTABLE} (one seed so far)"
+    assert "double-pendulum-m2=100, single-scale MDANN against CLNN: median ratio 0.07" in kept.evidence
+    assert "double-pendulum-m2=400, MDANN against CLNN: median ratio 0.03" in kept.evidence
+    assert judged(results(against_clnn((1.3, 1e-4)), against_clnn((0.9, 0.4)))).verdict == REPRODUCED  # behind CLNN, or no significant lead
+    assert judged(results(against_clnn((1.3, 1e-4)))).verdict == f"{REPRODUCED}; not yet evaluated on double-pendulum-m2=400"
+    no_lead = judged(results(against_clnn((1.3, 1e-4)), against_clnn((1.5, 1e-6), lead=(1.2, 1e-3))))
+    assert no_lead.verdict == f"{NOT_REPRODUCED}: MDANN does not beat CLNN (double-pendulum-m2=400)"  # no lead to credit
+    assert judged(results(against_clnn((0.07, 1e-40, 1)))).verdict == f"{NOT_TESTABLE} (one seed so far)"
+    assert judged(results(against_clnn((1.3, 1e-4))[1:])).verdict == NOT_TESTABLE  # MDANN not yet beside CLNN
     assert judged({}).verdict == NOT_TESTABLE
-    coupled = {"ablation": {"paired": {"coupled-pendulum": [_paired("mdann-single-scale", "clnn", "mse_e_tight", 0.5, 1e-9)]}}}
+    coupled = {"ablation": {"paired": {"coupled-pendulum": against_clnn((0.5, 1e-9))}}}
     assert judged(coupled).verdict == NOT_TESTABLE  # the claim is about the stiff double pendulum
 
 

@@ -11,8 +11,8 @@ The rules (also printed under the table, :data:`RULES`):
   an error of its own, the exact dynamics' floor, that hides the better models' errors);
 - an ingredient of MDANN (radial scaling, the modular potential) is judged by the ablation's paired
   per-trajectory comparison with and without it: median ratio below 1 at p < 0.05, two or more seeds;
-  MDANN's lead over CLNN is credited to the radial scaling only where the single-scale arm does not
-  beat CLNN by the same test;
+  MDANN's lead over CLNN is credited to the radial scaling only where MDANN beats CLNN by the same test
+  and the single-scale arm does not;
 - "MDANN outperforms the baselines" is judged the same way, by MDANN's paired comparison with each
   baseline on each setting, in MSE_q and in MSE_E.
 
@@ -38,8 +38,8 @@ RULES = (
     "from the tight solver where a cell has it, since the protocol's solver alone leaves the exact dynamics' floor in "
     "every entry; an ingredient of MDANN when the ablation's paired per-trajectory comparison with and without it favours it at "
     "p < 0.05 (Wilcoxon signed-rank, two or more seeds), MDANN's lead over the baselines by the same test of MDANN against "
-    "each of them, and that lead is credited to the radial scaling only where the single-scale arm does not beat CLNN by "
-    "that test. Means are over test trajectories; with several seeds, the mean across seeds of each seed's mean."
+    "each of them, and that lead is credited to the radial scaling only where MDANN beats CLNN by that test and the "
+    "single-scale arm does not. Means are over test trajectories; with several seeds, the mean across seeds of each seed's mean."
 )
 
 
@@ -333,25 +333,33 @@ def _radial_scaling(results: dict[str, Any]) -> Claim:
 
 def _lead_needs_radial_scaling(results: dict[str, Any]) -> Claim:
     """MDANN's lead over CLNN on the stiff double pendulum credited to its radial scaling, as the paper credits
-    the multiscale module: judged by the single-scale MDANN against CLNN (paired, energy error). Reproduced
-    when, on every double-pendulum setting compared, the arm without the radial scaling does not beat CLNN;
-    not reproduced where it does, since there the lead stands without the radial scaling."""
+    the multiscale module: judged by the ablation's paired energy-error comparisons of MDANN and of its
+    single-scale arm with CLNN. Reproduced when, on every double-pendulum setting compared, MDANN beats CLNN
+    and the arm without the radial scaling does not; not reproduced where the single-scale arm leads too (the
+    lead stands without the radial scaling) or where MDANN does not lead (there is no lead to credit)."""
     claim = "MDANN's lead over CLNN on the stiff double pendulum comes from its radial scaling (without it, no lead)"
-    paired = results.get("ablation", {}).get("paired", {})
-    rows = [(f"{key}, single-scale MDANN against CLNN", c) for key, comparisons in paired.items() if key.startswith("double-pendulum")
-            if (c := _comparison(comparisons, "mdann-single-scale", "clnn", ENERGY_METRICS)) is not None]
-    if not rows:
-        return Claim(claim, "the ablation has not yet set its single-scale arm beside CLNN on the double pendulum", "—", NOT_TESTABLE)
-    statistic = (f"paired per-trajectory ratio single-scale MDANN / CLNN ({_metric_name(rows)}), Wilcoxon signed-rank, p < {SIGNIFICANCE}; "
-                 "a lead without the radial scaling refutes the claim")
-    enough = [(label, c) for label, c in rows if len(c["seeds"]) >= 2]
+    by_setting = {}
+    for key, comparisons in results.get("ablation", {}).get("paired", {}).items():
+        pair = tuple(_comparison(comparisons, first, "clnn", ENERGY_METRICS) for first in ("mdann", "mdann-single-scale"))
+        if key.startswith("double-pendulum") and None not in pair:
+            by_setting[key] = pair
+    if not by_setting:
+        return Claim(claim, "the ablation has not yet set MDANN and its single-scale arm beside CLNN on the double pendulum", "—",
+                     NOT_TESTABLE)
+    rows = [row for key, (lead, without) in by_setting.items()
+            for row in ((f"{key}, MDANN against CLNN", lead), (f"{key}, single-scale MDANN against CLNN", without))]
+    statistic = (f"paired per-trajectory ratios MDANN / CLNN and single-scale MDANN / CLNN ({_metric_name(rows)}), Wilcoxon "
+                 f"signed-rank, p < {SIGNIFICANCE}; a lead without the radial scaling, or none with it, refutes the claim")
+    enough = {key: pair for key, pair in by_setting.items() if all(len(c["seeds"]) >= 2 for c in pair)}
     if not enough:
         return Claim(claim, _paired_evidence(rows), statistic, f"{NOT_TESTABLE} (one seed so far)")
-    leads = [label.split(",")[0] for label, c in enough if _favours_first(c)]
-    verdict = f"{NOT_REPRODUCED}: without the radial scaling MDANN still beats CLNN ({', '.join(leads)})" if leads else REPRODUCED
-    compared = {label.split(",")[0] for label, _ in enough}
+    no_lead = [key for key, (lead, _) in enough.items() if not _favours_first(lead)]
+    kept = [key for key, (lead, without) in enough.items() if _favours_first(lead) and _favours_first(without)]
+    reasons = ([f"without the radial scaling MDANN still beats CLNN ({', '.join(kept)})"] if kept else []) + (
+        [f"MDANN does not beat CLNN ({', '.join(no_lead)})"] if no_lead else [])
+    verdict = f"{NOT_REPRODUCED}: {'; '.join(reasons)}" if reasons else REPRODUCED
     waiting = [setting.key for setting in EXPERIMENTS["ablation"].settings
-               if setting.key.startswith("double-pendulum") and setting.key not in compared]
+               if setting.key.startswith("double-pendulum") and setting.key not in enough]
     if waiting:
         verdict = f"{verdict}; not yet evaluated on {', '.join(waiting)}"
     return Claim(claim, _paired_evidence(rows), statistic, verdict)

@@ -751,7 +751,9 @@ ABLATION_COMPARISONS = (  # (better-by-hypothesis arm, the other, what differs)
     ("mdann-global", "mdann-global-single-scale", "scales 1…16 against one scale, global potential"),
     ("mdann", "mdann-global", "modular against global potential, scales 1…16"),
     ("mdann-single-scale", "mdann-global-single-scale", "modular against global potential, one scale"),
-    # whether MDANN's lead over CLNN needs the radial scaling: the tables' CLNN runs of the same setting, where they exist
+    # whether MDANN's lead over CLNN needs the radial scaling: MDANN with it and without it beside the tables' CLNN runs
+    # of the same setting, where they exist
+    ("mdann", "clnn", "MDANN against CLNN"),
     ("mdann-single-scale", "clnn", "modular potential, one scale, against CLNN"),
 )
 
@@ -762,9 +764,9 @@ class AblationGrid(AbstractExperiment):
     {radially scaled inputs 1…16, one scale}, each arm trained like a method (:data:`mdann.catalog.VARIANTS`;
     the modular, multiscale arm is MDANN itself, shared with the tables) on each of ``settings_`` with
     every seed, and compared by paired per-trajectory differences on the same test trajectories and
-    seeds (:func:`paired_comparison`), not by overlapping spreads. The single-scale arm is also set beside
-    CLNN where the tables or the sweep have trained it on the setting: whether MDANN's lead over CLNN
-    needs the radial scaling."""
+    seeds (:func:`paired_comparison`), not by overlapping spreads. MDANN and its single-scale arm are also
+    set beside CLNN where the tables or the sweep have trained it on the setting: whether MDANN's lead over
+    CLNN needs the radial scaling."""
 
     settings_: tuple[Setting, ...] = ()
 
