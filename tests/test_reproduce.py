@@ -441,6 +441,42 @@ def test_the_experiments_named_first_are_completed_first_whatever_their_cost():
     assert _mast_rank(["table1", "table3", "stiffness"]) == 1 and _mast_rank(["stiffness", "table3"]) == len(masses)
 
 
+def test_with_several_seeds_each_row_is_whole_at_seed_0_first_and_the_ablation_trains_the_clnn_it_compares(tmp_path, monkeypatch):
+    """A sitting of the ablation and the sweep with two seeds, its trainings taken from a real
+    ``_run_sitting`` (datasets and workers replaced) and handed out by the queue: within each place every
+    method's seed 0 goes before any seed 1, and one place's seed 1 before the next place; CLNN, which the
+    ablation sets MDANN beside, trains in the ablation's m2 = 400 row rather than with the sweep's last mass."""
+    import contextlib
+
+    import mdann.reproduce as reproduce
+
+    names, chosen = ["ablation", "stiffness"], preset("paper")
+    settings = list(dict.fromkeys(s for name in names for s in EXPERIMENTS[name].settings))
+    trainings: list[TrainingTask] = []
+
+    def run_tasks(executor, tasks, trainings_of, slots, say, show_bar, failures):
+        record = {"integrator": RK4(1).to_json(), "floor": {}}
+        trainings.extend(t for task in tasks if isinstance(task, PrepareTask) for t in trainings_of(task.setting, record))
+        return {}
+
+    monkeypatch.setattr(reproduce, "_run_tasks", run_tasks)
+    monkeypatch.setattr(reproduce, "_executor", lambda cluster, workers, out: contextlib.nullcontext((None, 2, "no workers")))
+    trained_models = {s: reproduce._methods_of(s, names, reproduce.METHOD_NAMES) for s in settings}
+    reproduce._run_sitting(names, chosen, settings, trained_models, 2, tmp_path, 2, lambda line: None, False, {}, failures=[])
+    queue = TaskQueue(trainings, slots=2)
+    handed = [(task.setting, task.model, task.seed) for _ in range(len(trainings) // 2) for slot in (0, 1) if (task := queue.take(slot))]
+    assert len(handed) == len(trainings) == len(set(handed))
+    places = reproduce._places(names)
+    place_of = {(s, m, seed): reproduce._rank_of(s, m, names) for s, m, seed in handed}
+    assert [(place_of[h], h[2]) for h in handed] == sorted((place_of[h], h[2]) for h in handed)
+    m2_400 = EXPERIMENTS["stiffness"].settings[-1]
+    ablation_row = places.index(("ablation", m2_400))
+    assert place_of[m2_400, "clnn", 0] == place_of[m2_400, "mdann-global", 1] == ablation_row
+    assert place_of[m2_400, "node", 0] == places.index(("stiffness", m2_400))
+    row = [h for h in handed if place_of[h] == ablation_row]
+    assert [seed for _, _, seed in row] == [0] * 5 + [1] * 5 and {m for _, m, _ in row[:5]} == {*EXPERIMENTS["ablation"].reported_methods(), "clnn"}
+
+
 def test_long_trainings_run_side_by_side():
     queue = TaskQueue(_sweep_tasks("paper"), slots=2)
     first, second = queue.take(0), queue.take(1)

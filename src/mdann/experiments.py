@@ -183,6 +183,11 @@ class AbstractExperiment(abc.ABC):
         """The methods this experiment trains and reports: all four, unless it names fewer."""
         return MODEL_ORDER
 
+    def trained_methods(self) -> tuple[str, ...]:
+        """The methods a reproduction of this experiment trains on its settings: those it reports and
+        those it sets them beside."""
+        return self.reported_methods()
+
     @property
     @abc.abstractmethod
     def settings(self) -> tuple[Setting, ...]:
@@ -765,13 +770,17 @@ class AblationGrid(AbstractExperiment):
     the modular, multiscale arm is MDANN itself, shared with the tables) on each of ``settings_`` with
     every seed, and compared by paired per-trajectory differences on the same test trajectories and
     seeds (:func:`paired_comparison`), not by overlapping spreads. MDANN and its single-scale arm are also
-    set beside CLNN where the tables or the sweep have trained it on the setting: whether MDANN's lead over
-    CLNN needs the radial scaling."""
+    set beside CLNN, which a reproduction of the ablation therefore trains on its settings too (the runs
+    the tables and the sweep share): whether MDANN's lead over CLNN needs the radial scaling."""
 
     settings_: tuple[Setting, ...] = ()
 
     def reported_methods(self) -> tuple[str, ...]:
         return ABLATION_ARMS
+
+    def trained_methods(self) -> tuple[str, ...]:
+        """The arms, and CLNN, which MDANN and its single-scale arm are set beside."""
+        return tuple(dict.fromkeys([*ABLATION_ARMS, *(method for first, second, _ in ABLATION_COMPARISONS for method in (first, second))]))
 
     @property
     def settings(self) -> tuple[Setting, ...]:

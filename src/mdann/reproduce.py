@@ -83,7 +83,7 @@ class TrainingTask:
     batch: int
     seed: int  # the training's seed: a reproduction with --seeds K trains seeds 0 … K−1 as separate tasks
     integrator: Integrator
-    rank: int = 0  # the place (experiment and setting, see _rank_of) of the first that reports it: an earlier one's trainings start first
+    rank: int = 0  # its place (experiment and setting, see _rank_of) and seed (_seed_rank): an earlier one's trainings start first
     evaluations: tuple[str, ...] = ("spec",)  # names of metrics.EVALUATIONS
     floor: tuple[tuple[str, Any], ...] = ()  # the integrator's floor (its items), measured when the dataset was prepared
     recorded_run: str | None = None  # the run's path in its metrics when the task was moved (see `moved`)
@@ -291,7 +291,7 @@ class MastTask:
     control_steps: tuple[int, int]
     path: str  # the deployment summary (JSON)
     figures: str  # the directory of the report's figures
-    rank: int = 0  # the place of the first experiment named that deploys the mast (see _mast_rank)
+    rank: int = 0  # the place of the first experiment named that deploys the mast (see _mast_rank, _seed_rank)
 
     @property
     def label(self) -> str:
@@ -532,12 +532,18 @@ def _places(names: list[str]) -> list[tuple[str, Setting | None]]:
 
 
 def _rank_of(setting: Setting, method: str, names: list[str]) -> int:
-    """The index in :func:`_places` of the first experiment and setting that report ``method`` on
+    """The index in :func:`_places` of the first experiment and setting that train ``method`` on
     ``setting``: the experiments named first are completed first, and within one its settings in order,
     so that each table, and each row of a sweep or the ablation, is whole as early as it can be (a
     reproduction spans many sittings, and its report is read after each)."""
     return next(index for index, (name, place) in enumerate(_places(names))
-                if place == setting and method in EXPERIMENTS[name].reported_methods())
+                if place == setting and method in EXPERIMENTS[name].trained_methods())
+
+
+def _seed_rank(place: int, seed: int, seeds: int) -> int:
+    """A task's rank from its place (:func:`_rank_of`) and seed: within a place every method's seed 0
+    goes before any seed 1, so that each row is whole at one seed before a second seed is trained."""
+    return place * seeds + seed
 
 
 def _mast_rank(names: list[str]) -> int:
@@ -567,10 +573,10 @@ def _executor(cluster: RayCluster | None, workers: int, out: Path) -> Iterator[t
 
 
 def _methods_of(setting: Setting, names: list[str], models: Sequence[str]) -> list[str]:
-    """The methods ``setting`` trains: those that the experiments ``names`` that hold it report, of
+    """The methods ``setting`` trains: those that the experiments ``names`` that hold it train, of
     ``models`` (what ``--models`` asked for)."""
-    reported = {m for name in names if setting in EXPERIMENTS[name].settings for m in EXPERIMENTS[name].reported_methods()}
-    return [method for method in METHOD_NAMES if method in models and method in reported]
+    trained = {m for name in names if setting in EXPERIMENTS[name].settings for m in EXPERIMENTS[name].trained_methods()}
+    return [method for method in METHOD_NAMES if method in models and method in trained]
 
 
 def _run_sitting(
@@ -613,7 +619,7 @@ def _run_sitting(
                     integrator=Integrator.from_json(record["integrator"]),
                     evaluations=chosen.evaluations,
                     floor=tuple(record["floor"].items()),
-                    rank=_rank_of(setting, model, names),
+                    rank=_seed_rank(_rank_of(setting, model, names), seed, seeds),
                 )
                 for model in trained_models[setting]
                 if model not in kept[setting]
@@ -622,13 +628,14 @@ def _run_sitting(
 
         say(f"preparing {len(settings)} dataset(s) in {out / 'data'}")
         prepares = [PrepareTask(s, chosen, str(Layout(out).data(s)), chosen.batch,
-                                min((_rank_of(s, model, names) for model in trained_models[s]), default=0), accept_regenerated)
+                                _seed_rank(min((_rank_of(s, model, names) for model in trained_models[s]), default=0), 0, seeds),
+                                accept_regenerated)
                     for s in settings]
         trained = sum(len(trained_models[s]) - len(kept[s]) for s in settings) * seeds
         if trained:
             each_seed = f" ({seeds} seeds each)" if seeds > 1 else ""
             say(f"training and evaluating {trained} model(s){each_seed} with {described}, each once its dataset is ready")
-        masts = _mast_tasks(chosen, out, _mast_rank(names)) if any(EXPERIMENTS[name].deploys_mast for name in names) else []
+        masts = _mast_tasks(chosen, out, _seed_rank(_mast_rank(names), 0, seeds)) if any(EXPERIMENTS[name].deploys_mast for name in names) else []
         if masts:
             say(f"deploying the scissor mast: {', '.join(task.label for task in masts)}")
         return _run_tasks(executor, [*prepares, *masts], trainings_of, slots, say, show_bar, failures), slots
