@@ -417,6 +417,22 @@ def test_datasets_go_first_but_not_to_a_second_worker_of_their_kind():
     assert all(isinstance(queue.take(1), PrepareTask) for _ in range(3))
 
 
+def test_a_long_training_does_not_take_a_slot_while_a_dataset_whose_trainings_go_first_is_prepared():
+    """The m2 = 400 dataset (its trainings ranked first) is being prepared on one slot when the m2 = 200
+    one, prepared beside it, is done: the free slot waits rather than start an m2 = 200 training that
+    would hold it for hours, and takes m2 = 400's trainings once they exist."""
+    chosen = preset("paper")
+    m2_200, m2_400 = (setting for setting in EXPERIMENTS["stiffness"].settings if setting.key.endswith(("=200", "=400")))
+    queue = TaskQueue([PrepareTask(m2_200, chosen, "", chosen.batch, rank=27), PrepareTask(m2_400, chosen, "", chosen.batch, rank=15)], slots=2)
+    assert queue.take(0).setting == m2_400 and queue.take(1).setting == m2_200  # datasets may run side by side
+    queue.release(1)
+    queue.add([TrainingTask(m2_200, model, "", "", chosen.steps, chosen.batch, 0, RK4(1), rank=27) for model in MODEL_ORDER])
+    assert queue.take(1) is None  # m2 = 400's trainings are still to come
+    queue.release(0)
+    queue.add([TrainingTask(m2_400, model, "", "", chosen.steps, chosen.batch, 0, RK4(1), rank=15) for model in ("mdann", "clnn")])
+    assert [queue.take(1).setting, queue.take(0).setting, queue.take(1).setting] == [m2_400, m2_400, m2_200]
+
+
 def test_the_experiments_named_first_are_completed_first_whatever_their_cost():
     """Table 1's trainings (rank 0) all go before the sweep's, the longer MDANN runs on the double
     pendulum included, and the sweep's masses go in order; within a rank the longest goes first. The
@@ -666,6 +682,23 @@ def test_the_scheduler_runs_tasks_it_knows_nothing_about_on_any_executor():
     assert sorted(ran) == sorted([job.label for job in jobs] + ["prepare/after"])
     assert ran[0] == "prepare" or ran[1] == "prepare"  # the costliest goes first
     assert most[0] == 2  # two slots: the thread pool's two other threads stay idle
+
+    # a quick dataset of a later rank is done first: its training (of its rank) waits for the slow one's
+    started: dict[str, float] = {}
+
+    def start(name: str) -> str:
+        started[name] = time.monotonic()
+        time.sleep(0.3 if name == "slow dataset" else 0.0)
+        return name
+
+    def followed(job: Job, future: concurrent.futures.Future) -> list[Job]:
+        return [dataclasses.replace(job, label=f"{job.label}/after", awaited=False, program_kind="job")] if job.awaited else []
+
+    Job.work = property(lambda self: (start, (self.label,)))
+    datasets = [Job("slow dataset", 100.0, "prepare", True), Job("quick dataset", 100.0, "prepare", True, rank=1)]
+    with concurrent.futures.ThreadPoolExecutor(2) as executor:
+        run_tasks(executor, datasets, 2, followed, poll_seconds=0.01)
+    assert len(started) == 4 and started["quick dataset/after"] >= started["slow dataset"] + 0.3  # not before the slow one ended
 
 
 def test_a_sweep_of_several_seeds_reports_each_cells_spread_across_its_seeds():

@@ -433,6 +433,9 @@ def test_repeated_numerical_faults_stop_the_run_with_the_last_good_state(tiny_da
     shutil.copytree(tmp_path / "run", layout.run(setting, "node", 1))
     assert failed_trainings(layout, ["table1"], seeds=2) == {setting.key: {"node-seed1": reason}}
     assert failed_trainings(layout, ["table1"], seeds=1) == {}  # seed 1 is not among the reproduction's seeds
+    assert EXPERIMENTS["ablation"].settings[0] == setting
+    shutil.copytree(tmp_path / "run", layout.run(setting, "clnn"))  # CLNN: not an arm, but the ablation trains it
+    assert failed_trainings(layout, ["ablation"], seeds=2) == {setting.key: {"clnn": reason}}
 
 
 def test_a_mass_learning_rate_factor_moves_only_the_masses_faster(tiny_datasets, tmp_path):

@@ -58,7 +58,7 @@ def failed_trainings(layout: Layout, names: list[str], seeds: int) -> dict[str, 
     """``{setting: {run: reason}}`` of the trainings of every seed that numerical faults stopped for
     good (:func:`mdann.runs.stop_reason`): their cells report the seeds that did train."""
     found: dict[str, dict[str, str]] = {}
-    cells = dict.fromkeys((s, m) for name in names for s in EXPERIMENTS[name].settings for m in EXPERIMENTS[name].reported_methods())
+    cells = dict.fromkeys((s, m) for name in names for s in EXPERIMENTS[name].settings for m in EXPERIMENTS[name].trained_methods())
     for (setting, method), seed in itertools.product(cells, range(seeds)):  # a setting shared by experiments is read once
         run = layout.run(setting, method, seed)
         reason = stop_reason(run / "history.jsonl")

@@ -69,19 +69,26 @@ class TaskQueue:
     takes the longest remaining task of the lowest rank (longest processing time first), counting
     :data:`TRACE_SECONDS` against a kind that another slot has already traced and this one has not,
     and leaving an awaited task of such a kind to that slot while it has anything else. Short tasks
-    of one kind thus stay on one worker; long ones still run side by side."""
+    of one kind thus stay on one worker; long ones still run side by side. While an awaited task runs
+    whose rank is below every remaining one (a dataset whose trainings go first), a free slot takes
+    only awaited tasks, or waits: a task that can run for hours does not take the place of those."""
 
     def __init__(self, tasks: Iterable[Task], slots: int):
         self.remaining: list[Task] = []
         self.kinds_of_slot: list[set] = [set() for _ in range(slots)]
+        self.awaited_rank_of_slot: dict[int, int] = {}  # the rank of the awaited task each slot runs
         self.add(tasks)
 
     def add(self, tasks: Iterable[Task]) -> None:
         self.remaining = sorted([*self.remaining, *tasks], key=lambda task: (task.rank, -task.estimated_seconds))
 
     def take(self, slot: int) -> Task | None:
-        """The next task for ``slot`` (None when all have been handed out)."""
-        if not self.remaining:
+        """The next task for ``slot`` (None when all have been handed out, or when it is to wait for
+        the tasks that a running awaited one will add)."""
+        candidates = self.remaining
+        if candidates and min(self.awaited_rank_of_slot.values(), default=candidates[0].rank) < candidates[0].rank:
+            candidates = [task for task in candidates if task.awaited]
+        if not candidates:
             return None
         own = self.kinds_of_slot[slot]
         others = set().union(*(kinds for index, kinds in enumerate(self.kinds_of_slot) if index != slot))
@@ -91,11 +98,17 @@ class TaskQueue:
                 return task.estimated_seconds
             return 0.0 if task.awaited else task.estimated_seconds - TRACE_SECONDS
 
-        first_rank = self.remaining[0].rank
-        task = max((t for t in self.remaining if t.rank == first_rank), key=priority)  # the first of equals: longest first
+        first_rank = candidates[0].rank
+        task = max((t for t in candidates if t.rank == first_rank), key=priority)  # the first of equals: longest first
         self.remaining.remove(task)
         own.add(task.program_kind)
+        if task.awaited:
+            self.awaited_rank_of_slot[slot] = task.rank
         return task
+
+    def release(self, slot: int) -> None:
+        """``slot``'s task has finished."""
+        self.awaited_rank_of_slot.pop(slot, None)
 
 
 def run_tasks(
@@ -130,7 +143,8 @@ def run_tasks(
     while running:
         done, _ = concurrent.futures.wait(running, timeout=poll_seconds, return_when=concurrent.futures.FIRST_COMPLETED)
         for future in done:
-            task, _ = running.pop(future)
+            task, slot = running.pop(future)
+            queue.release(slot)
             queue.add(finished(task, future))
         fill_free_slots()
         if tick is not None:
