@@ -156,6 +156,9 @@ def test_an_ingredient_is_judged_by_the_ablations_paired_comparison():
     assert verdict(results(0.7, 1e-4, 0.95, 0.3)) == f"{NOT_REPRODUCED} (double-pendulum-m2=400)"
     assert verdict(results(1.2, 1e-4, 0.8, 1e-3)) == f"{NOT_REPRODUCED} (double-pendulum-m2=100)"  # significant, the wrong way
     assert verdict(results(0.7, 1e-4, 0.8, 1e-3, seeds=1)) == f"{NOT_TESTABLE} (one seed so far)"
+    one_seed_at_400 = results(1.2, 1e-4, 0.8, 1e-3)
+    one_seed_at_400["ablation"]["paired"]["double-pendulum-m2=400"] = [row("mdann", "mdann-single-scale", 0.9, 0.3, 1)]
+    assert verdict(one_seed_at_400) == f"{NOT_REPRODUCED} (double-pendulum-m2=100); one seed so far on double-pendulum-m2=400"
     assert verdict({}) == NOT_TESTABLE
     # a verdict reached on some of the ablation's settings of the claim's systems names the others
     only_100 = {"ablation": {"paired": {"double-pendulum-m2=100": results(0.7, 1e-4, 0.8, 1e-3)["ablation"]["paired"]["double-pendulum-m2=100"]}}}
@@ -191,6 +194,9 @@ def test_the_lead_over_clnn_is_credited_to_radial_scaling_only_where_mdann_leads
     no_lead = judged(results(against_clnn((1.3, 1e-4)), against_clnn((1.5, 1e-6), lead=(1.2, 1e-3))))
     assert no_lead.verdict == f"{NOT_REPRODUCED}: MDANN does not beat CLNN (double-pendulum-m2=400)"  # no lead to credit
     assert judged(results(against_clnn((0.07, 1e-40, 1)))).verdict == f"{NOT_TESTABLE} (one seed so far)"
+    one_seed_at_400 = [_paired("mdann", "clnn", "mse_e_tight", 0.05, 1e-9, 1), _paired("mdann-single-scale", "clnn", "mse_e_tight", 0.1, 1e-9, 1)]
+    assert judged(results(against_clnn((0.07, 1e-40)), one_seed_at_400)).verdict == (  # compared, on one seed: not "not yet evaluated"
+        f"{NOT_REPRODUCED}: without the radial scaling MDANN still beats CLNN (double-pendulum-m2=100); one seed so far on double-pendulum-m2=400")
     assert judged(results(against_clnn((1.3, 1e-4))[1:])).verdict == NOT_TESTABLE  # MDANN not yet beside CLNN
     assert judged({}).verdict == NOT_TESTABLE
     coupled = {"ablation": {"paired": {"coupled-pendulum": against_clnn((0.5, 1e-9))}}}

@@ -243,7 +243,7 @@ def _judge_paired(claim: str, rows: list[tuple[str, dict[str, Any]]], statistic:
     """A claim that ``first`` beats ``second`` in every paired comparison of ``rows`` (label, comparison):
     reproduced when each has its median ratio below 1 at Wilcoxon p < 0.05 with two or more seeds; not
     reproduced when one with two or more seeds does not; not testable with fewer seeds (or ``missing``
-    when there is no comparison at all)."""
+    when there is no comparison at all). A comparison with one seed does not decide; the verdict says it is there."""
     if not rows:
         return Claim(claim, missing, "—", NOT_TESTABLE)
     evidence = _paired_evidence(rows)
@@ -253,11 +253,17 @@ def _judge_paired(claim: str, rows: list[tuple[str, dict[str, Any]]], statistic:
         verdict = f"{NOT_TESTABLE} (one seed so far)"
     elif not all(helped):
         verdict = f"{NOT_REPRODUCED} (" + "; ".join(label for (label, _), ok in zip(enough, helped) if not ok) + ")"
+        verdict += _one_seed_so_far([label for label, c in rows if len(c["seeds"]) < 2])
     elif len(enough) == len(rows):
         verdict = REPRODUCED
     else:
         verdict = f"{REPRODUCED} where two or more seeds are in; the rest one seed"
     return Claim(claim, evidence, statistic, verdict)
+
+
+def _one_seed_so_far(labels: list[str]) -> str:
+    """The verdict's note naming the comparisons that have one seed so far (empty without any)."""
+    return f"; one seed so far on {', '.join(labels)}" if labels else ""
 
 
 def _metric_name(rows: list[tuple[str, dict[str, Any]]]) -> str:
@@ -358,8 +364,9 @@ def _lead_needs_radial_scaling(results: dict[str, Any]) -> Claim:
     reasons = ([f"without the radial scaling MDANN still beats CLNN ({', '.join(kept)})"] if kept else []) + (
         [f"MDANN does not beat CLNN ({', '.join(no_lead)})"] if no_lead else [])
     verdict = f"{NOT_REPRODUCED}: {'; '.join(reasons)}" if reasons else REPRODUCED
+    verdict += _one_seed_so_far([key for key in by_setting if key not in enough])
     waiting = [setting.key for setting in EXPERIMENTS["ablation"].settings
-               if setting.key.startswith("double-pendulum") and setting.key not in enough]
+               if setting.key.startswith("double-pendulum") and setting.key not in by_setting]
     if waiting:
         verdict = f"{verdict}; not yet evaluated on {', '.join(waiting)}"
     return Claim(claim, _paired_evidence(rows), statistic, verdict)
