@@ -638,6 +638,29 @@ def test_a_sweep_figure_with_a_carried_cell_shows_means_and_intervals_for_every_
     assert len(energy.patches) == 2 and not energy.containers  # two boxes, no error bars
 
 
+def test_a_training_loss_curve_without_its_model_file_is_marked_unfinished(tmp_path, monkeypatch):
+    """A sweep's loss panels read every run's history; a run that has not written its model file yet
+    (training, or stopped before its last step) is labelled unfinished with its last logged step, a
+    finished one by its name alone."""
+    from mdann import figures
+    from mdann.experiments import EXPERIMENTS
+    from mdann.runs import MODEL_FILE
+
+    captured = []
+    monkeypatch.setattr(figures, "_save", lambda figure, path: captured.append(figure))
+    layout, sweep = Layout(tmp_path), EXPERIMENTS["stiffness"]
+    first, second = sweep.settings[:2]
+    for setting, model, steps in ((first, "mdann", 8000), (first, "clnn", 3860), (second, "mdann", 5610)):
+        run = layout.run(setting, model)
+        run.mkdir(parents=True)
+        (run / "history.jsonl").write_text("".join(json.dumps({"step": k, "loss": 1.0 / k}) + "\n" for k in range(10, steps + 1, 10)))
+    (layout.run(first, "mdann") / MODEL_FILE).write_bytes(b"")
+    assert sweep._draw_training_losses(layout, {"first": first, "second": second}) == ["stiffness_training_loss.png"]
+    (figure,) = captured
+    legends = [[text.get_text() for text in axis.get_legend().get_texts()] for axis in figure.axes]
+    assert legends == [["CLNN (unfinished, to step 3860)", "MDANN"], ["MDANN (unfinished, to step 5610)"]]
+
+
 def test_the_scheduler_runs_tasks_it_knows_nothing_about_on_any_executor():
     """workers.run_tasks on a thread pool with tasks of its own kind: every task runs once, never more
     than one per slot at a time, and a finished task's follow-ups are run too."""

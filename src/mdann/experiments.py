@@ -22,6 +22,7 @@ from mdann.errors import ConfigurationError
 from mdann.runs import (
     CARRIED_FILE,
     FLOOR,
+    MODEL_FILE,
     Layout,
     Setting,
     box_values,
@@ -220,7 +221,8 @@ class AbstractExperiment(abc.ABC):
 
     def _draw_training_losses(self, layout: Layout, panels: dict[str, Setting]) -> list[str]:
         """``{name}_training_loss.png``: every trained method's loss curve, one panel per setting of
-        ``panels`` (its title -> setting); nothing when no run has a history."""
+        ``panels`` (its title -> setting), a training still without its model file marked unfinished;
+        nothing when no run has a history."""
         histories = {
             title: {model: losses for model in MODEL_ORDER if (losses := training_losses(layout.run(setting, model) / "history.jsonl"))}
             for title, setting in panels.items()
@@ -228,10 +230,12 @@ class AbstractExperiment(abc.ABC):
         histories = {title: by_model for title, by_model in histories.items() if by_model}
         if not histories:
             return []
+        unfinished = {title: {model for model in by_model if not (layout.run(panels[title], model) / MODEL_FILE).exists()}
+                      for title, by_model in histories.items()}
         from mdann import figures
 
         path = layout.figures / f"{self.name}_training_loss.png"
-        figures.training_loss_figure(histories, path, title=f"{self.title}: training loss")
+        figures.training_loss_figure(histories, path, title=f"{self.title}: training loss", unfinished=unfinished)
         return [path.name]
 
     def _floors_by(self, layout: Layout, key: Callable[[Setting], str]) -> dict[str, Any] | None:

@@ -9,7 +9,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -142,18 +142,26 @@ def _accumulated_error_row(axes, curves: Mapping[str, Mapping[str, np.ndarray]],
 
 
 def training_loss_figure(
-    panels: Mapping[str, Mapping[str, tuple[np.ndarray, np.ndarray]]], path: Path, *, title: str
+    panels: Mapping[str, Mapping[str, tuple[np.ndarray, np.ndarray]]],
+    path: Path,
+    *,
+    title: str,
+    unfinished: Mapping[str, Collection[str]] | None = None,
 ) -> None:
     """The training loss against the optimizer step, one line per method and one panel per entry of
     ``panels`` (``{panel title: {method: (steps, losses)}}``; one panel for a table, one per value of a
-    sweep), log y-axis. Non-finite losses (skipped steps) are left out."""
+    sweep), log y-axis. Non-finite losses (skipped steps) are left out. The methods of ``unfinished``
+    (panel title -> methods) have no finished model yet: their legend says so, with the last logged step."""
     plt = _pyplot()
     figure, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4), squeeze=False)
     for axis, (panel, histories) in zip(axes[0], panels.items()):
         for name, (steps, losses) in histories.items():
             steps, losses = np.asarray(steps, dtype=float), np.asarray(losses, dtype=float)
             shown = np.isfinite(losses) & (losses > 0)
-            axis.plot(steps[shown], losses[shown], color=COLORS.get(name, "tab:purple"), lw=1.2, label=LABELS.get(name, name))
+            label = LABELS.get(name, name)
+            if unfinished is not None and name in unfinished.get(panel, ()) and steps.size:
+                label = f"{label} (unfinished, to step {steps[-1]:.0f})"
+            axis.plot(steps[shown], losses[shown], color=COLORS.get(name, "tab:purple"), lw=1.2, label=label)
         axis.set_yscale("log")
         axis.set_xlabel("optimizer step")
         axis.set_ylabel("training loss (scaled window MSE)")
