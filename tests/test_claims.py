@@ -96,6 +96,36 @@ def test_the_stiffness_claims_follow_the_sweep():
     assert _by_claim(evaluate_claims({"stiffness": partial}, ["stiffness"]), "Figure 7: the energy").verdict == NOT_TESTABLE
 
 
+def test_the_stiffness_claims_rest_only_on_masses_where_every_method_is_evaluated():
+    """A method missing at a mass takes that mass out of both Figure 7 claims, and the verdict says so:
+    CLNN beating MDANN at m2 = 400 where NODE is not in yet does not count, nor does NODE's lower error
+    at m2 = 300 count as growth it was never measured at."""
+    values = {"node": [4, 5, 6, 7], "mechanics-nn": [3, 4, 5, 6], "clnn": [2, 3, 4, 0.5], "mdann": [1, 2, 3, 4]}
+    sweep = {m: {f"{mass:g}": _entry(0.1, value) for mass, value in zip((100, 200, 300, 400), values[m])} for m in MODELS}
+    del sweep["node"]["400"]
+    claims = evaluate_claims({"stiffness": sweep}, ["stiffness"])
+    lowest = _by_claim(claims, "Figure 7: MDANN has the lowest")
+    assert lowest.verdict == f"{REPRODUCED} at m2 = 100, 200, 300; not yet evaluated: NODE at m2 = 400"
+    assert lowest.evidence == "MDANN lowest at m2 = 100, 200, 300"
+    assert _by_claim(claims, "Figure 7: the energy error grows").verdict == f"{REPRODUCED} at m2 = 100, 200, 300; not yet evaluated: NODE at m2 = 400"
+    for model in ("node", "mechanics-nn"):  # the baselines at m2 = 100 only, as in a run under way
+        sweep[model] = {"100": sweep[model]["100"]}
+    claims = evaluate_claims({"stiffness": sweep}, ["stiffness"])
+    assert _by_claim(claims, "Figure 7: MDANN has the lowest").verdict.startswith(f"{REPRODUCED} at m2 = 100; not yet evaluated: NODE, MechanicsNN at m2 = 200;")
+    assert _by_claim(claims, "Figure 7: the energy error grows").verdict == NOT_TESTABLE
+    sweep["node"]["400"] = _entry(0.1, 7)
+    sweep["mechanics-nn"]["400"] = _entry(0.1, 6)
+    row = _by_claim(evaluate_claims({"stiffness": sweep}, ["stiffness"]), "Figure 7: MDANN has the lowest")
+    assert row.verdict.startswith(f"{NOT_REPRODUCED} at m2 = 100, 400;") and "m2 = 400: CLNN" in row.evidence
+
+
+def test_a_carried_cell_is_named_in_the_sweeps_statistic():
+    sweep = {m: {"100": _entry(0.1, scale)} for m, scale in zip(MODELS, (4, 3, 2, 1))}
+    sweep["clnn"]["100"]["carried"] = True
+    row = _by_claim(evaluate_claims({"stiffness": sweep}, ["stiffness"]), "Figure 7: MDANN has the lowest")
+    assert row.statistic == "means over test trajectories; cells read as: one seed; one seed, carried from an earlier run (†)"
+
+
 def test_overfitting_needs_the_baselines_to_fit_the_training_data_at_least_as_well():
     table = _as_paper(paper.TABLE_2)
     assert _by_claim(evaluate_claims({"table2": table}, ["table2"]), "NODE and MechanicsNN").verdict == REPRODUCED
@@ -215,7 +245,7 @@ def test_the_sweeps_claims_name_each_distinct_reading_of_its_cells_once():
     sweep = {model: {"100": cell(scale, True, 3), "200": cell(2 * scale, False, 1)}
              for model, scale in (("node", 10.0), ("mechanics-nn", 10.0), ("clnn", 5.0), ("mdann", 1.0))}
     row = _by_claim(evaluate_claims({"stiffness": sweep}, ["stiffness"]), "Figure 7: MDANN has the lowest energy error")
-    assert row.verdict == REPRODUCED
+    assert row.verdict.startswith(f"{REPRODUCED} at m2 = 100, 200; not yet evaluated:")
     assert row.statistic == "means over test trajectories; cells read as: one seed; tight solver, lowest seed"
 
 

@@ -6,7 +6,8 @@ The rules (also printed under the table, :data:`RULES`):
 
 - a reported value is reproduced when ours is at most the paper's mean plus its ± (both read as over
   test trajectories), so matching and beating the paper both count;
-- a ranking or a trend is reproduced when it holds for the mean of every seed evaluated;
+- a ranking or a trend is reproduced when it holds for the mean of every seed evaluated; across the
+  stiffness sweep, at the masses where every method has been evaluated, the verdict naming the rest;
 - energy errors are read from the tight evaluation where a cell has one (the protocol's solver leaves
   an error of its own, the exact dynamics' floor, that hides the better models' errors);
 - an ingredient of MDANN (radial scaling, the modular potential) is judged by the ablation's paired
@@ -34,7 +35,8 @@ TIGHT = "tight"
 
 RULES = (
     "Verdicts follow fixed rules: a reported value is reproduced when ours is at most the paper's mean plus its ± "
-    "(matching or beating it); a ranking or trend when it holds for every evaluated seed's mean; energy errors come "
+    "(matching or beating it); a ranking or trend when it holds for every evaluated seed's mean, in the stiffness sweep "
+    "at the masses where every method is evaluated (the verdict names the others); energy errors come "
     "from the tight solver where a cell has it, since the protocol's solver alone leaves the exact dynamics' floor in "
     "every entry; an ingredient of MDANN when the ablation's paired per-trajectory comparison with and without it favours it at "
     "p < 0.05 (Wilcoxon signed-rank, two or more seeds), MDANN's lead over the baselines by the same test of MDANN against "
@@ -72,8 +74,12 @@ def _mean(statistic: dict[str, Any] | None) -> float:
 def _value(entry: dict[str, Any], key: str) -> tuple[float, str]:
     """The value of ``key`` a claim is judged on, and how it was read: for an energy error where the
     entry has a tight evaluation, its across-seed mean (or the one seed's mean), else the across-seed
-    mean where there are several seeds, else the mean over test trajectories of the one seed."""
+    mean where there are several seeds, else the mean over test trajectories of the one seed; a cell
+    carried from an earlier run's results says so."""
     several = f"{key}_across_seeds" in entry
+    if entry.get("carried"):
+        value, reading = _value({k: v for k, v in entry.items() if k != "carried"}, key)
+        return value, f"{reading}, carried from an earlier run (†)"
     if key.startswith("mse_e") and TIGHT in entry and entry[TIGHT].get(key):
         tight = entry[TIGHT]
         if f"{key}_across_seeds" in tight:
@@ -150,49 +156,62 @@ def _reported_values(table_name: str, title: str, results: dict[str, Any], repor
     return rows
 
 
-def _sweep_values(results: dict[str, Any], model: str) -> tuple[list[float], list[float], set[str]] | None:
-    """The masses and MSE_E values of ``model`` in the stiffness sweep (None unless every mass has one)."""
-    by_mass = results.get("stiffness", {}).get(model)
-    if not by_mass:
-        return None
-    masses = sorted(float(m) for m in by_mass)
-    readings = [_value(by_mass[f"{m:g}"], "mse_e") for m in masses]
-    return masses, [value for value, _ in readings], {reading for _, reading in readings}
+def _sweep_masses(sweep: dict[str, Any]) -> list[str]:
+    """The sweep's masses as results.json spells them: the experiment's and any other a cell has."""
+    return sorted({f"{mass:g}" for mass in STIFFNESS_MASSES} | {mass for by_mass in sweep.values() for mass in by_mass}, key=float)
 
 
-def _readings_statistic(sweeps: Iterable[tuple[list[float], list[float], set[str]]]) -> str:
-    """How the cells of ``sweeps`` (of `_sweep_values`) were read, each distinct reading once (cells can
+def _sweep_energy(results: dict[str, Any]) -> tuple[dict[str, dict[str, tuple[float, str]]], str]:
+    """Each method's MSE_E and its reading (of `_value`) at every mass of the sweep where every method
+    has been evaluated, and the methods not yet evaluated at the other masses, in words."""
+    sweep = results.get("stiffness", {})
+    complete, absent = {}, []
+    for mass in _sweep_masses(sweep):
+        missing = [LABELS[model] for model in MODEL_NAMES if mass not in sweep.get(model, {})]
+        if missing:
+            absent.append(f"{', '.join(missing)} at m2 = {mass}")
+        else:
+            complete[mass] = {model: _value(sweep[model][mass], "mse_e") for model in MODEL_NAMES}
+    return complete, "; ".join(absent)
+
+
+def _readings_statistic(complete: dict[str, dict[str, tuple[float, str]]]) -> str:
+    """How the cells of ``complete`` (of `_sweep_energy`) were read, each distinct reading once (cells can
     differ in seeds and solver)."""
-    return "means over test trajectories; cells read as: " + "; ".join(sorted(set().union(*(readings for _, _, readings in sweeps))))
+    readings = {reading for by_model in complete.values() for _, reading in by_model.values()}
+    return "means over test trajectories; cells read as: " + "; ".join(sorted(readings))
+
+
+def _so_far(verdict: str, masses: Iterable[str], absent: str) -> str:
+    """``verdict`` qualified by the masses it rests on where some methods are not yet evaluated at the others."""
+    return f"{verdict} at m2 = {', '.join(masses)}; not yet evaluated: {absent}" if absent else verdict
 
 
 def _energy_grows(results: dict[str, Any]) -> Claim:
     claim = "Figure 7: the energy error grows with m2 (100 to 400 kg)"
-    sweeps = {model: _sweep_values(results, model) for model in MODEL_NAMES}
-    complete = {m: s for m, s in sweeps.items() if s is not None and len(s[0]) >= 2}
-    if len(complete) < len(MODEL_NAMES):
-        return Claim(claim, "not every method has been evaluated at every mass", "—", NOT_TESTABLE)
-    grows = {m: all(b > a for a, b in zip(values, values[1:])) for m, (_, values, _) in complete.items()}
-    evidence = "; ".join(f"{LABELS[m]} " + ", ".join(_format(v) for v in complete[m][1]) + ("" if grows[m] else " (does not grow)")
+    complete, absent = _sweep_energy(results)
+    if len(complete) < 2:
+        return Claim(claim, f"fewer than two masses have every method evaluated (not yet evaluated: {absent})", "—", NOT_TESTABLE)
+    values = {model: [complete[mass][model][0] for mass in complete] for model in MODEL_NAMES}
+    grows = {model: all(b > a for a, b in zip(series, series[1:])) for model, series in values.items()}
+    evidence = "; ".join(f"{LABELS[m]} " + ", ".join(_format(v) for v in values[m]) + ("" if grows[m] else " (does not grow)")
                          for m in MODEL_NAMES)
     verdict = REPRODUCED if all(grows.values()) else f"{NOT_REPRODUCED} for {', '.join(LABELS[m] for m in MODEL_NAMES if not grows[m])}"
-    return Claim(claim, f"MSE_E at m2 = {', '.join(f'{m:g}' for m in complete['mdann'][0])}: {evidence}",
-                 _readings_statistic(complete.values()), verdict)
+    return Claim(claim, f"MSE_E at m2 = {', '.join(complete)}: {evidence}", _readings_statistic(complete), _so_far(verdict, complete, absent))
 
 
 def _best_at_every_mass(results: dict[str, Any]) -> Claim:
     claim = "Figure 7: MDANN has the lowest energy error at every mass"
-    sweeps = {model: _sweep_values(results, model) for model in MODEL_NAMES}
-    if any(sweep is None for sweep in sweeps.values()):
-        return Claim(claim, "not every method has been evaluated at every mass", "—", NOT_TESTABLE)
-    masses = sweeps["mdann"][0]
+    complete, absent = _sweep_energy(results)
+    if not complete:
+        return Claim(claim, f"no mass has every method evaluated (not yet evaluated: {absent})", "—", NOT_TESTABLE)
     lost = []
-    for index, mass in enumerate(masses):
-        best = min(MODEL_NAMES, key=lambda m: sweeps[m][1][index] if len(sweeps[m][1]) > index else float("inf"))
+    for mass, by_model in complete.items():
+        best = min(MODEL_NAMES, key=lambda m: by_model[m][0])
         if best != "mdann":
-            lost.append(f"m2 = {mass:g}: {LABELS[best]} {_format(sweeps[best][1][index])} against MDANN {_format(sweeps['mdann'][1][index])}")
-    evidence = "MDANN lowest at every mass" if not lost else "; ".join(lost)
-    return Claim(claim, evidence, _readings_statistic(sweeps.values()), REPRODUCED if not lost else NOT_REPRODUCED)
+            lost.append(f"m2 = {mass}: {LABELS[best]} {_format(by_model[best][0])} against MDANN {_format(by_model['mdann'][0])}")
+    evidence = f"MDANN lowest at m2 = {', '.join(complete)}" if not lost else "; ".join(lost)
+    return Claim(claim, evidence, _readings_statistic(complete), _so_far(REPRODUCED if not lost else NOT_REPRODUCED, complete, absent))
 
 
 def _baselines_overfit(results: dict[str, Any]) -> Claim:
@@ -322,9 +341,8 @@ def _outperforms(table_name: str, title: str, results: dict[str, Any]) -> Claim:
 
 def _outperforms_at_every_mass(results: dict[str, Any]) -> Claim:
     sweep = results.get("stiffness", {})
-    masses = sorted({f"{mass:g}" for mass in STIFFNESS_MASSES} | {mass for by_mass in sweep.values() for mass in by_mass}, key=float)
     rows, absent = [], []
-    for mass in masses:
+    for mass in _sweep_masses(sweep):
         found, missing = _baseline_rows(f"m2 = {mass}, ", sweep.get("mdann", {}).get(mass, {}))
         rows += found
         if missing:
