@@ -77,7 +77,7 @@ def test_a_paired_comparison_matches_its_definition():
     assert paired_comparison([], []) is None
 
 
-def test_the_ablation_collects_paired_differences_over_the_seeds_both_arms_have(tmp_path, write_metrics):
+def test_the_ablation_collects_paired_differences_over_the_seeds_both_arms_have(tmp_path, write_metrics, monkeypatch):
     layout = Layout(tmp_path)
     experiment = EXPERIMENTS["ablation"]
     setting = experiment.settings[1]
@@ -113,6 +113,12 @@ def test_the_ablation_collects_paired_differences_over_the_seeds_both_arms_have(
     layout.figures.mkdir()
     assert experiment.draw_figures(layout, table, pairs) == ["ablation_paired.png"]
     assert (layout.figures / "ablation_paired.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    from mdann import figures
+
+    titles = []
+    monkeypatch.setattr(figures, "_save", lambda figure, path: titles.extend(axis.get_title() for axis in figure.axes))
+    experiment.draw_figures(layout, table, pairs)
+    assert titles == [f"{setting.key} (1–2 seeds)"]  # MDANN against the global arm and against CLNN: one seed each
 
 
 def test_the_paired_figure_draws_each_comparison_on_its_own_labelled_row_in_every_panel(tmp_path, monkeypatch):

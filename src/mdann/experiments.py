@@ -812,7 +812,8 @@ class AblationGrid(AbstractExperiment):
 
     def draw_figures(self, layout, table, per_trajectory):
         """``ablation_paired.png``: the paired log ratios of every comparison, one panel per setting, by the
-        tight solver's MSE_E where every setting has it, else the protocol's."""
+        tight solver's MSE_E where every setting has it, else the protocol's; each panel's title says over
+        how many seeds its comparisons pool their pairs."""
         if not per_trajectory:
             return []
         from mdann import figures
@@ -821,7 +822,10 @@ class AblationGrid(AbstractExperiment):
         panels = {}
         for key, by_metric in per_trajectory.items():
             if metric in by_metric:
-                panels[key] = {what: _log_ratios(first, second) for what, (first, second) in by_metric[metric].items()}
+                seeds = sorted({len(first) for first, _ in by_metric[metric].values()})
+                counted = f"{seeds[0]}" if len(seeds) == 1 else f"{seeds[0]}–{seeds[-1]}"
+                panels[f"{key} ({counted} seed{'s' if seeds[-1] > 1 else ''})"] = {
+                    what: _log_ratios(first, second) for what, (first, second) in by_metric[metric].items()}
         if not panels:
             return []
         path = layout.figures / f"{self.name}_paired.png"
