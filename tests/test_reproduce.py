@@ -659,6 +659,7 @@ def test_a_training_loss_curve_without_its_model_file_is_marked_unfinished(tmp_p
     (figure,) = captured
     legends = [[text.get_text() for text in axis.get_legend().get_texts()] for axis in figure.axes]
     assert legends == [["CLNN (unfinished, to step 3860)", "MDANN"], ["MDANN (unfinished, to step 5610)"]]
+    assert figure._suptitle.get_text() == f"{sweep.title}: training loss, seed 0"
 
 
 def test_the_scheduler_runs_tasks_it_knows_nothing_about_on_any_executor():

@@ -42,6 +42,7 @@ from mdann.runs import (
 
 MODEL_ORDER = MODEL_NAMES  # the order of the tables' rows
 STIFFNESS_MASSES = (100.0, 200.0, 300.0, 400.0)
+FIGURE_SEED = "seed 0"  # the runs the trajectory, error-curve, sweep and loss figures draw; tables and claims use every seed
 NOISE = "noise"  # a sweep over this parameter varies the training data's noise, not the system
 NOISE_LEVELS = (0.0, 0.001, 0.01, 0.03)  # σ of the noise study, in m and m/s
 
@@ -235,7 +236,7 @@ class AbstractExperiment(abc.ABC):
         from mdann import figures
 
         path = layout.figures / f"{self.name}_training_loss.png"
-        figures.training_loss_figure(histories, path, title=f"{self.title}: training loss", unfinished=unfinished)
+        figures.training_loss_figure(histories, path, title=f"{self.title}: training loss, {FIGURE_SEED}", unfinished=unfinished)
         return [path.name]
 
     def _floors_by(self, layout: Layout, key: Callable[[Setting], str]) -> dict[str, Any] | None:
@@ -435,7 +436,7 @@ class MethodTable(AbstractExperiment):
         files = []
         path = directory / f"{self.name}_trajectories.png"
         figures.trajectory_figure(truth.t, truth.q[0], {m: c["example_q"] for m, c in curves.items()}, path,
-                                  title=f"{self.title}: test trajectory 1", masses=None if masses is None else [float(m) for m in masses])
+                                  title=f"{self.title}: test trajectory 1, {FIGURE_SEED}", masses=None if masses is None else [float(m) for m in masses])
         files.append(path.name)
         floor_curves = _curves(layout.floor(self.setting) / "curves.npz")
         if floor_curves is not None:
@@ -446,7 +447,7 @@ class MethodTable(AbstractExperiment):
             (layout.floor(self.setting) if model == FLOOR else layout.run(self.setting, model)) / tight_file)) is not None}
         path = directory / f"{self.name}_accumulated_error.png"
         figures.accumulated_error_figure(
-            curves, path, title=f"{self.title}: mean over test trajectories",
+            curves, path, title=f"{self.title}: mean over test trajectories, {FIGURE_SEED}",
             tight_curves=tight if set(tight) == set(curves) else None,  # a row of its own only when every curve has one
             solver_labels=(EVALUATIONS[PRIMARY_EVALUATION].integrator.describe(), EVALUATIONS[tight_name].integrator.describe()),
         )
@@ -577,7 +578,7 @@ class ParameterSweep(AbstractExperiment):
         from mdann import figures
 
         path = layout.figures / f"{self.name}_boxplot.png"
-        figures.stiffness_figure(per_trajectory, path, title=self.title + " (per-trajectory errors, 15 s)",
+        figures.stiffness_figure(per_trajectory, path, title=f"{self.title} ({FIGURE_SEED}'s per-trajectory errors, 15 s)",
                                  axis_label=f"{self.parameter} ({self.unit})" if self.unit else self.parameter)
         return [path.name, *losses]
 
