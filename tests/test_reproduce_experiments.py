@@ -182,6 +182,59 @@ def test_workers_stopped_in_a_task_leave_no_semaphore_behind(tmp_path):
     assert "leaked semaphore" not in ended.stderr, ended.stderr
 
 
+_STOPPED_WHILE_ANOTHER_LEAVES = """
+import pathlib, sys, time
+from mdann import workers
+
+
+def checkpoint_when_stopped(directory):
+    directory = pathlib.Path(directory)
+    (directory / "started-slow").touch()
+    try:
+        time.sleep(120)
+    except KeyboardInterrupt:
+        time.sleep(3)  # writing its checkpoint, as an interrupted training does, while the other worker has left
+        (directory / "checkpoint").write_text("complete")
+        raise
+
+
+def leave_when_stopped(directory):
+    (pathlib.Path(directory) / "started-quick").touch()
+    time.sleep(120)
+
+
+checkpoint_when_stopped = workers.worker_task(checkpoint_when_stopped)
+leave_when_stopped = workers.worker_task(leave_when_stopped)
+
+if __name__ == "__main__":
+    directory = pathlib.Path(sys.argv[1])
+    try:
+        with workers.worker_pool(2) as pool:
+            pool.submit(checkpoint_when_stopped, str(directory))
+            pool.submit(leave_when_stopped, str(directory))
+            deadline = time.perf_counter() + 60
+            while not all((directory / name).exists() for name in ("started-slow", "started-quick")) and time.perf_counter() < deadline:
+                time.sleep(0.05)
+            raise KeyboardInterrupt
+    except KeyboardInterrupt:
+        print("interrupted")
+"""
+
+
+def test_a_worker_writing_its_checkpoint_is_not_interrupted_again_when_another_worker_leaves(tmp_path):
+    """When one worker leaves at a stop (os._exit), the process pool counts itself broken and sends
+    every other worker SIGTERM a second time; that signal must not interrupt a training that is writing
+    its checkpoint (it left a 0-byte temporary file and lost 380 steps of the paper run on 2026-12-23)."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "stopped_while_another_leaves.py"
+    script.write_text(_STOPPED_WHILE_ANOTHER_LEAVES)
+    ended = subprocess.run([sys.executable, str(script), str(tmp_path)], capture_output=True, text=True, timeout=180)
+    assert ended.stdout.split() == ["interrupted"], ended.stderr
+    assert (tmp_path / "checkpoint").exists() and (tmp_path / "checkpoint").read_text() == "complete", ended.stderr
+
+
 def _sleep_in_task(marker: str, seconds: float) -> None:
     import pathlib
     import time

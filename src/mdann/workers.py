@@ -197,7 +197,12 @@ _worker_state = {"task_running": False, "stopping": False}
 
 def _stop_worker(signum, frame) -> None:
     """SIGTERM / SIGINT in a worker: interrupt the running task (a training checkpoints and stops,
-    then the worker leaves: see :func:`worker_task`), and leave at once when idle (nothing to save)."""
+    then the worker leaves: see :func:`worker_task`), and leave at once when idle (nothing to save).
+    A later signal is ignored: when another worker leaves first, the process pool counts itself broken
+    and sends SIGTERM to every worker again, which would interrupt a checkpoint being written (the
+    parent still ends a worker that has not left within its wait, :meth:`WorkerPool._leave`)."""
+    if _worker_state["stopping"]:
+        return
     _worker_state["stopping"] = True
     if _worker_state["task_running"]:
         raise KeyboardInterrupt
