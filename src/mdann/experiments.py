@@ -42,7 +42,7 @@ from mdann.runs import (
 
 MODEL_ORDER = MODEL_NAMES  # the order of the tables' rows
 STIFFNESS_MASSES = (100.0, 200.0, 300.0, 400.0)
-FIGURE_SEED = "seed 0"  # the runs the trajectory, error-curve, sweep and loss figures draw; tables and claims use every seed
+FIGURE_SEED = 0  # the seed whose runs the trajectory, error-curve, sweep and loss figures draw; tables and claims use every seed
 NOISE = "noise"  # a sweep over this parameter varies the training data's noise, not the system
 NOISE_LEVELS = (0.0, 0.001, 0.01, 0.03)  # σ of the noise study, in m and m/s
 
@@ -225,18 +225,18 @@ class AbstractExperiment(abc.ABC):
         ``panels`` (its title -> setting), a training still without its model file marked unfinished;
         nothing when no run has a history."""
         histories = {
-            title: {model: losses for model in MODEL_ORDER if (losses := training_losses(layout.run(setting, model) / "history.jsonl"))}
+            title: {model: losses for model in MODEL_ORDER if (losses := training_losses(layout.run(setting, model, FIGURE_SEED) / "history.jsonl"))}
             for title, setting in panels.items()
         }
         histories = {title: by_model for title, by_model in histories.items() if by_model}
         if not histories:
             return []
-        unfinished = {title: {model for model in by_model if not (layout.run(panels[title], model) / MODEL_FILE).exists()}
+        unfinished = {title: {model for model in by_model if not (layout.run(panels[title], model, FIGURE_SEED) / MODEL_FILE).exists()}
                       for title, by_model in histories.items()}
         from mdann import figures
 
         path = layout.figures / f"{self.name}_training_loss.png"
-        figures.training_loss_figure(histories, path, title=f"{self.title}: training loss, {FIGURE_SEED}", unfinished=unfinished)
+        figures.training_loss_figure(histories, path, title=f"{self.title}: training loss, seed {FIGURE_SEED}", unfinished=unfinished)
         return [path.name]
 
     def _floors_by(self, layout: Layout, key: Callable[[Setting], str]) -> dict[str, Any] | None:
@@ -422,7 +422,7 @@ class MethodTable(AbstractExperiment):
         if any(entry.get("carried") for entry in table.values()):
             kept = [file for file in (f"{self.name}_trajectories.png", f"{self.name}_accumulated_error.png") if (directory / file).exists()]
             return kept + losses
-        curves = {model: c for model in MODEL_ORDER if (c := _curves(layout.run(self.setting, model) / "curves.npz")) is not None}
+        curves = {model: c for model in MODEL_ORDER if (c := _curves(layout.run(self.setting, model, FIGURE_SEED) / "curves.npz")) is not None}
         if not curves:
             return losses
         from mdann import figures
@@ -436,7 +436,7 @@ class MethodTable(AbstractExperiment):
         files = []
         path = directory / f"{self.name}_trajectories.png"
         figures.trajectory_figure(truth.t, truth.q[0], {m: c["example_q"] for m, c in curves.items()}, path,
-                                  title=f"{self.title}: test trajectory 1, {FIGURE_SEED}", masses=None if masses is None else [float(m) for m in masses])
+                                  title=f"{self.title}: test trajectory 1, seed {FIGURE_SEED}", masses=None if masses is None else [float(m) for m in masses])
         files.append(path.name)
         floor_curves = _curves(layout.floor(self.setting) / "curves.npz")
         if floor_curves is not None:
@@ -444,10 +444,10 @@ class MethodTable(AbstractExperiment):
         tight_name = "tight"
         tight_file = evaluation_files(tight_name)[1]
         tight = {model: c for model in curves if (c := _curves(
-            (layout.floor(self.setting) if model == FLOOR else layout.run(self.setting, model)) / tight_file)) is not None}
+            (layout.floor(self.setting) if model == FLOOR else layout.run(self.setting, model, FIGURE_SEED)) / tight_file)) is not None}
         path = directory / f"{self.name}_accumulated_error.png"
         figures.accumulated_error_figure(
-            curves, path, title=f"{self.title}: mean over test trajectories, {FIGURE_SEED}",
+            curves, path, title=f"{self.title}: mean over test trajectories, seed {FIGURE_SEED}",
             tight_curves=tight if set(tight) == set(curves) else None,  # a row of its own only when every curve has one
             solver_labels=(EVALUATIONS[PRIMARY_EVALUATION].integrator.describe(), EVALUATIONS[tight_name].integrator.describe()),
         )
@@ -557,7 +557,7 @@ class ParameterSweep(AbstractExperiment):
                     continue
                 table.setdefault(model, {})[self._key(setting)] = entry
                 value = self._parameter(setting)
-                boxes.setdefault(model, {})[value] = carried_means(entry) if entry.get("carried") else box_values(layout.run(setting, model))
+                boxes.setdefault(model, {})[value] = carried_means(entry) if entry.get("carried") else box_values(layout.run(setting, model, FIGURE_SEED))
         for setting in self.settings:
             if boxes and floor_entry(layout, setting) is not None:
                 boxes.setdefault(FLOOR, {})[self._parameter(setting)] = box_values(layout.floor(setting))
@@ -578,7 +578,7 @@ class ParameterSweep(AbstractExperiment):
         from mdann import figures
 
         path = layout.figures / f"{self.name}_boxplot.png"
-        figures.stiffness_figure(per_trajectory, path, title=f"{self.title} ({FIGURE_SEED}'s per-trajectory errors, 15 s)",
+        figures.stiffness_figure(per_trajectory, path, title=f"{self.title} (seed {FIGURE_SEED}'s per-trajectory errors, 15 s)",
                                  axis_label=f"{self.parameter} ({self.unit})" if self.unit else self.parameter)
         return [path.name, *losses]
 
