@@ -87,10 +87,14 @@ def _value(stats: dict[str, float] | None, mark: str = "") -> str:
     return f"{stats['mean']:.3e} ± {stats['std']:.2e}{mark}"
 
 
-def _seed_cell(entry: dict[str, Any], key: str) -> str:
-    """``mean ± std (seeds)`` of ``key`` across the seeds of a cell, ``—`` for a cell of one seed."""
+def _seed_cell(entry: dict[str, Any], key: str, mark: str = "") -> str:
+    """``mean ± std (seeds)`` of ``key`` across the seeds of a cell; a cell of one seed has its mean and ``(1)``
+    (no spread across one seed), a cell of none ``—``."""
     summary = entry.get(f"{key}_across_seeds")
-    return "—" if summary is None else f"{_value(summary)} ({len(entry.get('seeds', []))})"
+    if summary is not None:
+        return f"{_value(summary)} ({len(entry.get('seeds', []))})"
+    single = entry.get(key)
+    return "—" if not single or single.get("mean") is None else f"{single['mean']:.3e} (1){mark}"
 
 
 def _cell(stats: dict[str, Any] | None) -> str:
@@ -598,7 +602,7 @@ class ParameterSweep(AbstractExperiment):
             lines += [f"MSE_E (J², 15 s), mean ± std across the seeds evaluated so far (of {seeds}; their number in brackets) "
                       "of each seed's mean over test trajectories; the tables above show the lowest seed's:", "", header, rule]
             for value in values:
-                cells = [_seed_cell(table[m].get(f"{value:g}", {}), "mse_e") for m in MODEL_ORDER if m in table]
+                cells = [_seed_cell(entry := table[m].get(f"{value:g}", {}), "mse_e", carried_mark(entry)) for m in MODEL_ORDER if m in table]
                 lines.append(f"| {value:g} | " + " | ".join(cells) + " | |")
             lines.append("")
             for name in EXTRA_EVALUATIONS:
@@ -606,7 +610,8 @@ class ParameterSweep(AbstractExperiment):
                     continue
                 lines += [f"The same by the {name} solver:", "", header, rule]
                 for value in values:
-                    cells = [_seed_cell(table[m].get(f"{value:g}", {}).get(name, {}), "mse_e") for m in MODEL_ORDER if m in table]
+                    cells = [_seed_cell((entry := table[m].get(f"{value:g}", {})).get(name, {}), "mse_e", carried_mark(entry))
+                             for m in MODEL_ORDER if m in table]
                     lines.append(f"| {value:g} | " + " | ".join(cells) + " | |")
                 lines.append("")
         for name in EXTRA_EVALUATIONS:
