@@ -183,8 +183,10 @@ def test_an_ingredient_is_judged_by_the_ablations_paired_comparison():
         return _by_claim(evaluate_claims(r, ["ablation"]), "Radial scaling").verdict
 
     assert verdict(results(0.7, 1e-4, 0.8, 1e-3)) == REPRODUCED
-    assert verdict(results(0.7, 1e-4, 0.95, 0.3)) == f"{NOT_REPRODUCED} (double-pendulum-m2=400)"
-    assert verdict(results(1.2, 1e-4, 0.8, 1e-3)) == f"{NOT_REPRODUCED} (double-pendulum-m2=100)"  # significant, the wrong way
+    assert verdict(results(0.7, 1e-4, 0.95, 0.3)) == f"{NOT_REPRODUCED} (double-pendulum-m2=400); it holds on double-pendulum-m2=100"
+    assert verdict(results(1.2, 1e-4, 0.8, 1e-3)) == (  # significant, the wrong way at 100; where it holds is named
+        f"{NOT_REPRODUCED} (double-pendulum-m2=100); it holds on double-pendulum-m2=400")
+    assert verdict(results(1.2, 1e-4, 0.95, 0.3)) == f"{NOT_REPRODUCED} (double-pendulum-m2=100; double-pendulum-m2=400)"
     assert verdict(results(0.7, 1e-4, 0.8, 1e-3, seeds=1)) == f"{NOT_TESTABLE} (one seed so far)"
     one_seed_at_400 = results(1.2, 1e-4, 0.8, 1e-3)
     one_seed_at_400["ablation"]["paired"]["double-pendulum-m2=400"] = [row("mdann", "mdann-single-scale", 0.9, 0.3, 1)]

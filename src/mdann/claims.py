@@ -11,8 +11,8 @@ The rules (also printed under the table, :data:`RULES`):
 - energy errors are read from the tight evaluation where a cell has one (the protocol's solver leaves
   an error of its own, the exact dynamics' floor, that hides the better models' errors);
 - an ingredient of MDANN (radial scaling, the modular potential) is judged by the ablation's paired
-  per-trajectory comparison with and without it: median ratio below 1 at p < 0.05, two or more seeds;
-  MDANN's lead over CLNN is credited to the radial scaling only where MDANN beats CLNN by the same test
+  per-trajectory comparison with and without it: median ratio below 1 at p < 0.05, two or more seeds,
+  on every setting; a verdict against it names the settings where it does hold; MDANN's lead over CLNN is credited to the radial scaling only where MDANN beats CLNN by the same test
   and the single-scale arm does not;
 - "MDANN outperforms the baselines" is judged the same way, by MDANN's paired comparison with each
   baseline on each setting, in MSE_q and in MSE_E.
@@ -39,7 +39,8 @@ RULES = (
     "at the masses where every method is evaluated (the verdict names the others); energy errors come "
     "from the tight solver where a cell has it, since the protocol's solver alone leaves the exact dynamics' floor in "
     "every entry; an ingredient of MDANN when the ablation's paired per-trajectory comparison with and without it favours it at "
-    "p < 0.05 (Wilcoxon signed-rank, two or more seeds), MDANN's lead over the baselines by the same test of MDANN against "
+    "p < 0.05 (Wilcoxon signed-rank, two or more seeds) on every setting (one not reproduced names the settings where it "
+    "holds), MDANN's lead over the baselines by the same test of MDANN against "
     "each of them, and that lead is credited to the radial scaling only where MDANN beats CLNN by that test and the "
     "single-scale arm does not. Means are over test trajectories; with several seeds, the mean across seeds of each seed's mean."
 )
@@ -258,11 +259,13 @@ def _favours_first(comparison: dict[str, Any]) -> bool:
     return comparison["median_ratio"] < 1 and comparison["p_value"] < SIGNIFICANCE
 
 
-def _judge_paired(claim: str, rows: list[tuple[str, dict[str, Any]]], statistic: str, missing: str) -> Claim:
+def _judge_paired(claim: str, rows: list[tuple[str, dict[str, Any]]], statistic: str, missing: str,
+                  name_held: bool = False) -> Claim:
     """A claim that ``first`` beats ``second`` in every paired comparison of ``rows`` (label, comparison):
     reproduced when each has its median ratio below 1 at Wilcoxon p < 0.05 with two or more seeds; not
     reproduced when one with two or more seeds does not; not testable with fewer seeds (or ``missing``
-    when there is no comparison at all). A comparison with one seed does not decide; the verdict says it is there."""
+    when there is no comparison at all). A comparison with one seed does not decide; the verdict says it is there.
+    With ``name_held``, a claim not reproduced also names the comparisons where it does hold."""
     if not rows:
         return Claim(claim, missing, "—", NOT_TESTABLE)
     evidence = _paired_evidence(rows)
@@ -272,6 +275,9 @@ def _judge_paired(claim: str, rows: list[tuple[str, dict[str, Any]]], statistic:
         verdict = f"{NOT_TESTABLE} (one seed so far)"
     elif not all(helped):
         verdict = f"{NOT_REPRODUCED} (" + "; ".join(label for (label, _), ok in zip(enough, helped) if not ok) + ")"
+        held = [label for (label, _), ok in zip(enough, helped) if ok]
+        if name_held and held:
+            verdict += f"; it holds on {', '.join(held)}"
         verdict += _one_seed_so_far([label for label, c in rows if len(c["seeds"]) < 2])
     elif len(enough) == len(rows):
         verdict = REPRODUCED
@@ -300,7 +306,7 @@ def _ingredient(results: dict[str, Any], claim: str, first: str, second: str, sy
     names = " or the ".join(system.replace("-", " ") for system in systems)
     missing = f"the ablation (`mdann reproduce ablation`) has not yet evaluated both arms on the {names}"
     judged = _judge_paired(claim, rows, f"paired per-trajectory {_metric_name(rows)} ratio with/without, Wilcoxon signed-rank, "
-                           f"p < {SIGNIFICANCE}", missing)
+                           f"p < {SIGNIFICANCE}", missing, name_held=True)
     compared = {key for key, _ in rows}
     waiting = [setting.key for setting in EXPERIMENTS["ablation"].settings if setting.key.startswith(systems) and setting.key not in compared]
     if rows and waiting:
