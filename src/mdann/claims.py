@@ -12,8 +12,9 @@ The rules (also printed under the table, :data:`RULES`):
   an error of its own, the exact dynamics' floor, that hides the better models' errors);
 - an ingredient of MDANN (radial scaling, the modular potential) is judged by the ablation's paired
   per-trajectory comparison with and without it: median ratio below 1 at p < 0.05, two or more seeds,
-  on every setting; a verdict against it names the settings where it does hold; MDANN's lead over CLNN is credited to the radial scaling only where MDANN beats CLNN by the same test
-  and the single-scale arm does not;
+  on every setting; a verdict against it names the settings where it does hold; MDANN's lead over
+  CLNN is credited to the radial scaling only where MDANN beats CLNN by the same test and the
+  single-scale arm does not;
 - "MDANN outperforms the baselines" is judged the same way, by MDANN's paired comparison with each
   baseline on each setting, in MSE_q and in MSE_E.
 
