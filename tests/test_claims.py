@@ -90,7 +90,7 @@ def test_the_stiffness_claims_follow_the_sweep():
     claims = evaluate_claims({"stiffness": sweep(flat)}, ["stiffness"])
     assert _by_claim(claims, "Figure 7: the energy error grows").verdict == f"{NOT_REPRODUCED} for MechanicsNN"
     row = _by_claim(claims, "Figure 7: MDANN has the lowest")
-    assert row.verdict == NOT_REPRODUCED and "m2 = 400: CLNN" in row.evidence
+    assert row.verdict == NOT_REPRODUCED and "m2 = 400, seed 0: CLNN" in row.evidence
     partial = sweep(growing)
     del partial["node"]
     assert _by_claim(evaluate_claims({"stiffness": partial}, ["stiffness"]), "Figure 7: the energy").verdict == NOT_TESTABLE
@@ -116,14 +116,14 @@ def test_the_stiffness_claims_rest_only_on_masses_where_every_method_is_evaluate
     sweep["node"]["400"] = _entry(0.1, 7)
     sweep["mechanics-nn"]["400"] = _entry(0.1, 6)
     row = _by_claim(evaluate_claims({"stiffness": sweep}, ["stiffness"]), "Figure 7: MDANN has the lowest")
-    assert row.verdict.startswith(f"{NOT_REPRODUCED} at m2 = 100, 400;") and "m2 = 400: CLNN" in row.evidence
+    assert row.verdict.startswith(f"{NOT_REPRODUCED} at m2 = 100, 400;") and "m2 = 400, seed 0: CLNN" in row.evidence
 
 
 def test_a_carried_cell_is_named_in_the_sweeps_statistic():
     sweep = {m: {"100": _entry(0.1, scale)} for m, scale in zip(MODELS, (4, 3, 2, 1))}
     sweep["clnn"]["100"]["carried"] = True
     row = _by_claim(evaluate_claims({"stiffness": sweep}, ["stiffness"]), "Figure 7: MDANN has the lowest")
-    assert row.statistic == "means over test trajectories; cells read as: one seed; one seed, carried from an earlier run (†)"
+    assert row.statistic == "means over test trajectories, judged per seed (seed(s) 0); cells read as: one seed; one seed, carried from an earlier run (†)"
 
 
 def test_overfitting_needs_the_baselines_to_fit_the_training_data_at_least_as_well():
@@ -248,7 +248,36 @@ def test_the_sweeps_claims_name_each_distinct_reading_of_its_cells_once():
              for model, scale in (("node", 10.0), ("mechanics-nn", 10.0), ("clnn", 5.0), ("mdann", 1.0))}
     row = _by_claim(evaluate_claims({"stiffness": sweep}, ["stiffness"]), "Figure 7: MDANN has the lowest energy error")
     assert row.verdict.startswith(f"{REPRODUCED} at m2 = 100, 200; not yet evaluated:")
-    assert row.statistic == "means over test trajectories; cells read as: one seed; tight solver, lowest seed"
+    assert row.statistic == "means over test trajectories, judged per seed (seed(s) 0); cells read as: one seed; tight solver, lowest seed"
+
+
+def test_the_sweeps_claims_hold_for_every_seed_not_only_for_the_mean_across_seeds():
+    """Each seed is one replicate of the sweep: a trend or a lead that the across-seed means show but one
+    seed does not is not reproduced, and the verdict's evidence names that seed."""
+    def cell(*seed_means: float) -> dict:
+        per_seed = [{"mse_q": {"mean": 1.0}, "mse_e": {"mean": value}} for value in seed_means]
+        mean = sum(seed_means) / len(seed_means)
+        return {"mse_q": {"mean": 1.0}, "mse_e": {"mean": seed_means[0]}, "seeds": list(range(len(seed_means))),
+                "per_seed": per_seed, "mse_q_across_seeds": {"mean": 1.0}, "mse_e_across_seeds": {"mean": mean}}
+
+    sweep = {"node": {"100": cell(10, 10), "200": cell(20, 20)}, "mechanics-nn": {"100": cell(3, 9), "200": cell(12, 8)},
+             "clnn": {"100": cell(2, 2), "200": cell(3, 0.5)}, "mdann": {"100": cell(1, 1), "200": cell(2, 1)}}
+    claims = evaluate_claims({"stiffness": sweep}, ["stiffness"])
+    grows = _by_claim(claims, "Figure 7: the energy error grows")  # means: MechanicsNN 6 to 10, MDANN 1 to 1.5
+    assert grows.verdict.startswith(f"{NOT_REPRODUCED} for MechanicsNN, CLNN, MDANN at m2 = 100, 200; not yet evaluated:")
+    assert "MechanicsNN 6.00e+00, 1.00e+01 (does not grow for seed(s) 1)" in grows.evidence
+    assert "judged per seed (seed(s) 0, 1)" in grows.statistic
+    lowest = _by_claim(claims, "Figure 7: MDANN has the lowest")  # the means at m2 = 200: CLNN 1.75, MDANN 1.5
+    assert lowest.verdict.startswith(NOT_REPRODUCED) and lowest.evidence == "m2 = 200, seed 1: CLNN 5.00e-01 against MDANN 1.00e+00"
+    sweep["clnn"]["200"] = cell(3, 4)
+    sweep["mechanics-nn"]["200"] = cell(12, 10)
+    sweep["mdann"]["200"] = cell(2, 1.5)
+    claims = evaluate_claims({"stiffness": sweep}, ["stiffness"])
+    assert _by_claim(claims, "Figure 7: the energy error grows").verdict.startswith(f"{REPRODUCED} at m2 = 100, 200;")
+    assert _by_claim(claims, "Figure 7: MDANN has the lowest").verdict.startswith(f"{REPRODUCED} at m2 = 100, 200;")
+    del sweep["mdann"]["200"]["per_seed"][1], sweep["mdann"]["200"]["seeds"][1]  # seed 1 not yet evaluated there
+    row = _by_claim(evaluate_claims({"stiffness": sweep}, ["stiffness"]), "Figure 7: the energy error grows")
+    assert row.verdict.startswith(REPRODUCED) and "judged per seed (seed(s) 0, 1)" in row.statistic
 
 
 def test_energy_claims_read_the_tight_solver_over_every_seed(tmp_path, write_metrics):

@@ -163,9 +163,17 @@ def _sweep_masses(sweep: dict[str, Any]) -> list[str]:
     return sorted({f"{mass:g}" for mass in STIFFNESS_MASSES} | {mass for by_mass in sweep.values() for mass in by_mass}, key=float)
 
 
-def _sweep_energy(results: dict[str, Any]) -> tuple[dict[str, dict[str, tuple[float, str]]], str]:
-    """Each method's MSE_E and its reading (of `_value`) at every mass of the sweep where every method
-    has been evaluated, and the methods not yet evaluated at the other masses, in words."""
+Cell = tuple[float, str, dict[int, float]]  # a sweep cell's MSE_E, its reading (of `_value`), and each seed's
+
+
+def _energy_by_seed(entry: dict[str, Any]) -> dict[int, float]:
+    """Each evaluated seed's MSE_E in a sweep cell, by the tight solver where the cell has it (as `_value`)."""
+    return _seed_means(entry[TIGHT] if TIGHT in entry and entry[TIGHT].get("mse_e") else entry, "mse_e")
+
+
+def _sweep_energy(results: dict[str, Any]) -> tuple[dict[str, dict[str, Cell]], str]:
+    """Each method's MSE_E (a `Cell`) at every mass of the sweep where every method has been evaluated,
+    and the methods not yet evaluated at the other masses, in words."""
     sweep = results.get("stiffness", {})
     complete, absent = {}, []
     for mass in _sweep_masses(sweep):
@@ -173,15 +181,21 @@ def _sweep_energy(results: dict[str, Any]) -> tuple[dict[str, dict[str, tuple[fl
         if missing:
             absent.append(f"{', '.join(missing)} at m2 = {mass}")
         else:
-            complete[mass] = {model: _value(sweep[model][mass], "mse_e") for model in MODEL_NAMES}
+            complete[mass] = {model: (*_value(sweep[model][mass], "mse_e"), _energy_by_seed(sweep[model][mass])) for model in MODEL_NAMES}
     return complete, "; ".join(absent)
 
 
-def _readings_statistic(complete: dict[str, dict[str, tuple[float, str]]]) -> str:
+def _common_seeds(cells: Iterable[Cell]) -> list[int]:
+    """The seeds evaluated in every one of ``cells``."""
+    return sorted(set.intersection(*(set(by_seed) for _, _, by_seed in cells)))
+
+
+def _readings_statistic(complete: dict[str, dict[str, Cell]], seeds: Iterable[int]) -> str:
     """How the cells of ``complete`` (of `_sweep_energy`) were read, each distinct reading once (cells can
-    differ in seeds and solver)."""
-    readings = {reading for by_model in complete.values() for _, reading in by_model.values()}
-    return "means over test trajectories; cells read as: " + "; ".join(sorted(readings))
+    differ in seeds and solver), and the seeds the verdict was judged on, one by one."""
+    readings = {reading for by_model in complete.values() for _, reading, _ in by_model.values()}
+    return (f"means over test trajectories, judged per seed (seed(s) {_seeds_named(sorted(set(seeds)))}); cells read as: "
+            + "; ".join(sorted(readings)))
 
 
 def _so_far(verdict: str, masses: Iterable[str], absent: str) -> str:
@@ -189,31 +203,53 @@ def _so_far(verdict: str, masses: Iterable[str], absent: str) -> str:
     return f"{verdict} at m2 = {', '.join(masses)}; not yet evaluated: {absent}" if absent else verdict
 
 
+def _seeds_named(seeds: Iterable[int]) -> str:
+    return ", ".join(map(str, seeds))
+
+
+def _rises(series: list[float]) -> bool:
+    return all(b > a for a, b in zip(series, series[1:]))
+
+
 def _energy_grows(results: dict[str, Any]) -> Claim:
+    """Reproduced when, for each method, every seed evaluated at all the complete masses has its MSE_E
+    rise from each mass to the next (each seed is one replicate of the whole sweep)."""
     claim = "Figure 7: the energy error grows with m2 (100 to 400 kg)"
     complete, absent = _sweep_energy(results)
     if len(complete) < 2:
         return Claim(claim, f"fewer than two masses have every method evaluated (not yet evaluated: {absent})", "—", NOT_TESTABLE)
-    values = {model: [complete[mass][model][0] for mass in complete] for model in MODEL_NAMES}
-    grows = {model: all(b > a for a, b in zip(series, series[1:])) for model, series in values.items()}
-    evidence = "; ".join(f"{LABELS[m]} " + ", ".join(_format(v) for v in values[m]) + ("" if grows[m] else " (does not grow)")
-                         for m in MODEL_NAMES)
-    verdict = REPRODUCED if all(grows.values()) else f"{NOT_REPRODUCED} for {', '.join(LABELS[m] for m in MODEL_NAMES if not grows[m])}"
-    return Claim(claim, f"MSE_E at m2 = {', '.join(complete)}: {evidence}", _readings_statistic(complete), _so_far(verdict, complete, absent))
+    seeds = {model: _common_seeds(complete[mass][model] for mass in complete) for model in MODEL_NAMES}
+    if not all(seeds.values()):
+        return Claim(claim, "no seed is evaluated at every mass for " + ", ".join(LABELS[m] for m in MODEL_NAMES if not seeds[m]),
+                     "—", NOT_TESTABLE)
+    flat = {model: [seed for seed in seeds[model] if not _rises([complete[mass][model][2][seed] for mass in complete])]
+            for model in MODEL_NAMES}
+    evidence = "; ".join(f"{LABELS[m]} " + ", ".join(_format(complete[mass][m][0]) for mass in complete)
+                         + (f" (does not grow for seed(s) {_seeds_named(flat[m])})" if flat[m] else "") for m in MODEL_NAMES)
+    verdict = REPRODUCED if not any(flat.values()) else f"{NOT_REPRODUCED} for {', '.join(LABELS[m] for m in MODEL_NAMES if flat[m])}"
+    statistic = _readings_statistic(complete, (seed for by_model in seeds.values() for seed in by_model))
+    return Claim(claim, f"MSE_E at m2 = {', '.join(complete)}: {evidence}", statistic, _so_far(verdict, complete, absent))
 
 
 def _best_at_every_mass(results: dict[str, Any]) -> Claim:
+    """Reproduced when MDANN's MSE_E is the lowest at every complete mass for every seed evaluated for
+    every method there."""
     claim = "Figure 7: MDANN has the lowest energy error at every mass"
     complete, absent = _sweep_energy(results)
     if not complete:
         return Claim(claim, f"no mass has every method evaluated (not yet evaluated: {absent})", "—", NOT_TESTABLE)
-    lost = []
+    lost, judged = [], {}
     for mass, by_model in complete.items():
-        best = min(MODEL_NAMES, key=lambda m: by_model[m][0])
-        if best != "mdann":
-            lost.append(f"m2 = {mass}: {LABELS[best]} {_format(by_model[best][0])} against MDANN {_format(by_model['mdann'][0])}")
-    evidence = f"MDANN lowest at m2 = {', '.join(complete)}" if not lost else "; ".join(lost)
-    return Claim(claim, evidence, _readings_statistic(complete), _so_far(REPRODUCED if not lost else NOT_REPRODUCED, complete, absent))
+        judged[mass] = _common_seeds(by_model.values())
+        for seed in judged[mass]:
+            best = min(MODEL_NAMES, key=lambda m: by_model[m][2][seed])
+            if best != "mdann":
+                lost.append(f"m2 = {mass}, seed {seed}: {LABELS[best]} {_format(by_model[best][2][seed])} "
+                            f"against MDANN {_format(by_model['mdann'][2][seed])}")
+    evidence = f"MDANN lowest at m2 = {', '.join(m for m in complete if judged[m])}" if not lost else "; ".join(lost)
+    verdict = NOT_REPRODUCED if lost else REPRODUCED if any(judged.values()) else NOT_TESTABLE
+    statistic = _readings_statistic(complete, (seed for seeds in judged.values() for seed in seeds))
+    return Claim(claim, evidence, statistic, _so_far(verdict, complete, absent))
 
 
 def _baselines_overfit(results: dict[str, Any]) -> Claim:
