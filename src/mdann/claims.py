@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Iterable
-from typing import Any
+from typing import Any, NamedTuple
 
 from mdann import paper
 from mdann.catalog import LABELS, MODEL_NAMES
@@ -73,6 +73,11 @@ def _mean(statistic: dict[str, Any] | None) -> float:
     return float("inf") if not statistic or statistic.get("mean") is None else float(statistic["mean"])
 
 
+def _has_tight(entry: dict[str, Any], key: str) -> bool:
+    """Whether ``entry`` has a tight-solver evaluation of ``key``."""
+    return TIGHT in entry and bool(entry[TIGHT].get(key))
+
+
 def _value(entry: dict[str, Any], key: str) -> tuple[float, str]:
     """The value of ``key`` a claim is judged on, and how it was read: for an energy error where the
     entry has a tight evaluation, its across-seed mean (or the one seed's mean), else the across-seed
@@ -82,7 +87,7 @@ def _value(entry: dict[str, Any], key: str) -> tuple[float, str]:
     if entry.get("carried"):
         value, reading = _value({k: v for k, v in entry.items() if k != "carried"}, key)
         return value, f"{reading}, carried from an earlier run (†)"
-    if key.startswith("mse_e") and TIGHT in entry and entry[TIGHT].get(key):
+    if key.startswith("mse_e") and _has_tight(entry, key):
         tight = entry[TIGHT]
         if f"{key}_across_seeds" in tight:
             return _mean(tight[f"{key}_across_seeds"]), f"tight solver, mean of {len(tight.get('seeds', []))} seeds"
@@ -97,7 +102,7 @@ def _orders_by_seed(table: dict[str, Any], key: str) -> dict[int, list[str]] | N
     energy error by the tight evaluation's seeds where every method has one). None when a method is missing."""
     if any(model not in table for model in MODEL_NAMES):
         return None
-    if key.startswith("mse_e") and all(TIGHT in table[m] and table[m][TIGHT].get(key) for m in MODEL_NAMES):
+    if key.startswith("mse_e") and all(_has_tight(table[m], key) for m in MODEL_NAMES):
         means = {m: _seed_means(table[m][TIGHT], key) for m in MODEL_NAMES}
     else:
         means = {m: _seed_means(table[m], key) for m in MODEL_NAMES}
@@ -125,7 +130,7 @@ def _ranking(table_name: str, title: str, results: dict[str, Any]) -> Claim:
         return f"{name} " + " > ".join(LABELS[m] for m in first) + ("" if agree else " (the seeds disagree)")
 
     seeds = max(len(by_seed) for by_seed in orders.values())
-    tight = all(TIGHT in table[m] and table[m][TIGHT].get("mse_e") for m in MODEL_NAMES)
+    tight = all(_has_tight(table[m], "mse_e") for m in MODEL_NAMES)
     energy_seeds = len(orders["mse_e"])
     statistic = "means over test trajectories, ordered per seed" + (f" ({seeds} seeds)" if seeds > 1 else "") + \
         ("; MSE_E by the tight solver" + (f" ({energy_seeds} seed(s))" if energy_seeds != seeds else "") if tight else "")
@@ -163,12 +168,17 @@ def _sweep_masses(sweep: dict[str, Any]) -> list[str]:
     return sorted({f"{mass:g}" for mass in STIFFNESS_MASSES} | {mass for by_mass in sweep.values() for mass in by_mass}, key=float)
 
 
-Cell = tuple[float, str, dict[int, float]]  # a sweep cell's MSE_E, its reading (of `_value`), and each seed's
+class Cell(NamedTuple):
+    """A sweep cell's MSE_E as a claim reads it (of `_value`), that reading in words, and each seed's MSE_E."""
+
+    value: float
+    reading: str
+    by_seed: dict[int, float]
 
 
 def _energy_by_seed(entry: dict[str, Any]) -> dict[int, float]:
     """Each evaluated seed's MSE_E in a sweep cell, by the tight solver where the cell has it (as `_value`)."""
-    return _seed_means(entry[TIGHT] if TIGHT in entry and entry[TIGHT].get("mse_e") else entry, "mse_e")
+    return _seed_means(entry[TIGHT] if _has_tight(entry, "mse_e") else entry, "mse_e")
 
 
 def _sweep_energy(results: dict[str, Any]) -> tuple[dict[str, dict[str, Cell]], str]:
@@ -181,19 +191,19 @@ def _sweep_energy(results: dict[str, Any]) -> tuple[dict[str, dict[str, Cell]], 
         if missing:
             absent.append(f"{', '.join(missing)} at m2 = {mass}")
         else:
-            complete[mass] = {model: (*_value(sweep[model][mass], "mse_e"), _energy_by_seed(sweep[model][mass])) for model in MODEL_NAMES}
+            complete[mass] = {model: Cell(*_value(sweep[model][mass], "mse_e"), _energy_by_seed(sweep[model][mass])) for model in MODEL_NAMES}
     return complete, "; ".join(absent)
 
 
 def _common_seeds(cells: Iterable[Cell]) -> list[int]:
     """The seeds evaluated in every one of ``cells``."""
-    return sorted(set.intersection(*(set(by_seed) for _, _, by_seed in cells)))
+    return sorted(set.intersection(*(set(cell.by_seed) for cell in cells)))
 
 
 def _readings_statistic(complete: dict[str, dict[str, Cell]], seeds: Iterable[int]) -> str:
     """How the cells of ``complete`` (of `_sweep_energy`) were read, each distinct reading once (cells can
     differ in seeds and solver), and the seeds the verdict was judged on, one by one."""
-    readings = {reading for by_model in complete.values() for _, reading, _ in by_model.values()}
+    readings = {cell.reading for by_model in complete.values() for cell in by_model.values()}
     return (f"means over test trajectories, judged per seed (seed(s) {_seeds_named(sorted(set(seeds)))}); cells read as: "
             + "; ".join(sorted(readings)))
 
@@ -222,9 +232,9 @@ def _energy_grows(results: dict[str, Any]) -> Claim:
     if not all(seeds.values()):
         return Claim(claim, "no seed is evaluated at every mass for " + ", ".join(LABELS[m] for m in MODEL_NAMES if not seeds[m]),
                      "—", NOT_TESTABLE)
-    flat = {model: [seed for seed in seeds[model] if not _rises([complete[mass][model][2][seed] for mass in complete])]
+    flat = {model: [seed for seed in seeds[model] if not _rises([complete[mass][model].by_seed[seed] for mass in complete])]
             for model in MODEL_NAMES}
-    evidence = "; ".join(f"{LABELS[m]} " + ", ".join(_format(complete[mass][m][0]) for mass in complete)
+    evidence = "; ".join(f"{LABELS[m]} " + ", ".join(_format(complete[mass][m].value) for mass in complete)
                          + (f" (does not grow for seed(s) {_seeds_named(flat[m])})" if flat[m] else "") for m in MODEL_NAMES)
     verdict = REPRODUCED if not any(flat.values()) else f"{NOT_REPRODUCED} for {', '.join(LABELS[m] for m in MODEL_NAMES if flat[m])}"
     statistic = _readings_statistic(complete, (seed for by_model in seeds.values() for seed in by_model))
@@ -242,10 +252,10 @@ def _best_at_every_mass(results: dict[str, Any]) -> Claim:
     for mass, by_model in complete.items():
         judged[mass] = _common_seeds(by_model.values())
         for seed in judged[mass]:
-            best = min(MODEL_NAMES, key=lambda m: by_model[m][2][seed])
+            best = min(MODEL_NAMES, key=lambda m: by_model[m].by_seed[seed])
             if best != "mdann":
-                lost.append(f"m2 = {mass}, seed {seed}: {LABELS[best]} {_format(by_model[best][2][seed])} "
-                            f"against MDANN {_format(by_model['mdann'][2][seed])}")
+                lost.append(f"m2 = {mass}, seed {seed}: {LABELS[best]} {_format(by_model[best].by_seed[seed])} "
+                            f"against MDANN {_format(by_model['mdann'].by_seed[seed])}")
     evidence = f"MDANN lowest at m2 = {', '.join(m for m in complete if judged[m])}" if not lost else "; ".join(lost)
     verdict = NOT_REPRODUCED if lost else REPRODUCED if any(judged.values()) else NOT_TESTABLE
     statistic = _readings_statistic(complete, (seed for seeds in judged.values() for seed in seeds))
