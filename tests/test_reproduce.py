@@ -245,6 +245,16 @@ def test_unfinished_training_is_resumed_from_its_checkpoint(tmp_path):
     results = json.loads((tmp_path / "results.json").read_text())
     assert list(results["table1"]) == ["node"]
     assert results["pending"]["table1"] == {model: "not started" for model in ("mechanics-nn", "clnn", "mdann")}
+    # a second seed half trained beside the evaluated seed 0: the cell has a result, and the report says
+    # which of its seeds the across-seed summaries still lack and why
+    second = dataclasses.replace(task, run=str(tmp_path / "runs" / setting.key / "node-seed1"), seed=1)
+    train(load_dataset(data), training_config(second), second.run, until=half, report=lambda line: None, progress=False)
+    from mdann.report import unevaluated_trainings
+
+    failures = [f"{setting.key} · node · seed 2: the worker was killed"]
+    assert unevaluated_trainings(Layout(tmp_path), ["table1"], 3, chosen.steps, failures) == {setting.key: {
+        "node-seed1": f"unfinished: step {half} of {chosen.steps}", "node-seed2": "failed in the last sitting: the worker was killed"}}
+    assert unevaluated_trainings(Layout(tmp_path), ["table1"], 1, chosen.steps, failures) == {}  # seed 0 is all it asked for
 
 
 def test_a_preset_with_tight_evaluation_scores_each_run_and_the_floor_twice(tmp_path, monkeypatch, capsys):

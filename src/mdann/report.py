@@ -12,7 +12,7 @@ from typing import Any
 from mdann import _io, claims
 from mdann.config import short_number, training_defaults
 from mdann.experiments import EXPERIMENTS
-from mdann.runs import Layout, read_carried, stop_reason
+from mdann.runs import Layout, read_carried, stop_reason, unevaluated_seeds
 
 
 def collect(layout: Layout, names: list[str], carried: dict[str, Any] | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -73,6 +73,24 @@ def _failed_trainings_line(failed: dict[str, dict[str, str]]) -> list[str]:
     cells = "; ".join(f"{key} {run} ({reason})" for key, runs in failed.items() for run, reason in runs.items())
     return [f"- Trainings that failed: {cells}. A failed training does not resume with the same options; the across-seed "
             "summaries count the seeds that trained."]
+
+
+def unevaluated_trainings(layout: Layout, names: list[str], seeds: int, steps: int, failures: list[str]) -> dict[str, dict[str, str]]:
+    """``{setting: {run: status}}`` of the seeds that cells with some evaluated seed still lack
+    (:func:`mdann.runs.unevaluated_seeds`): what their across-seed summaries wait for."""
+    found: dict[str, dict[str, str]] = {}
+    cells = dict.fromkeys((s, m) for name in names for s in EXPERIMENTS[name].settings for m in EXPERIMENTS[name].trained_methods())
+    for setting, method in cells:
+        for seed, status in unevaluated_seeds(layout, setting, method, seeds, steps, failures).items():
+            found.setdefault(setting.key, {})[layout.run(setting, method, seed).name] = status
+    return found
+
+
+def _unevaluated_trainings_line(unevaluated: dict[str, dict[str, str]]) -> list[str]:
+    if not unevaluated:
+        return []
+    cells = "; ".join(f"{key} " + ", ".join(f"{run} ({status})" for run, status in runs.items()) for key, runs in unevaluated.items())
+    return [f"- Seeds not yet evaluated, of cells that have others (their across-seed summaries count the evaluated ones): {cells}."]
 
 
 def _regeneration_line(regenerated: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
@@ -158,6 +176,7 @@ def markdown(results: dict[str, Any], names: list[str], context: dict[str, Any],
         lines.append(f"  - {key}: {floor['integrator']} (floor mean {floor['mean']:.1e}, worst window {floor['max']:.1e})")
     lines += _regeneration_line(results.get("regenerated_datasets", {}))
     lines += _failed_trainings_line(results.get("failed_trainings", {}))
+    lines += _unevaluated_trainings_line(results.get("unevaluated_trainings", {}))
     lines += [
         f"- Evaluation: every test trajectory rolled out from its true initial state with {E.method} (rtol {short_number(E.rtol)}, "
         f"atol {short_number(E.atol)}) "
@@ -189,7 +208,8 @@ def write_outputs(out: Path, names: list[str], context: dict[str, Any]) -> dict[
     carried = read_carried(layout)
     tables, per_trajectory = collect(layout, names, carried)
     sittings = context["sittings"]
-    waiting = pending(layout, names, context["preset"], sittings[-1].get("failures", []) if sittings else [], carried)
+    failures = sittings[-1].get("failures", []) if sittings else []
+    waiting = pending(layout, names, context["preset"], failures, carried)
     results: dict[str, Any] = {
         "preset": context["preset"]["name"],
         "preset_settings": context["preset"],
@@ -203,6 +223,7 @@ def write_outputs(out: Path, names: list[str], context: dict[str, Any]) -> dict[
         "evaluation_floor": evaluation_floors(layout, names),
         "regenerated_datasets": regenerated_datasets(layout, names),
         "failed_trainings": failed_trainings(layout, names, context["seeds"]),
+        "unevaluated_trainings": unevaluated_trainings(layout, names, context["seeds"], context["preset"]["steps"], failures),
     }
     if carried["cells"]:
         results["carried_from"] = carried["source"]

@@ -385,26 +385,39 @@ def stop_reason(history: Path) -> str | None:
     return None
 
 
-def run_status(layout: Layout, setting: Setting, model: str, steps: int, failures: list[str]) -> str:
-    """What a cell without metrics is waiting for, read from its run directory: failed for good
-    (stopped by numerical faults, in whichever sitting), failed in the last recorded sitting,
-    unfinished (at its last logged step), to be trained again (a history without a checkpoint to
-    resume from), trained but not yet evaluated, or not started."""
-    stopped = stop_reason(layout.run(setting, model) / "history.jsonl")
+def run_status(layout: Layout, setting: Setting, model: str, steps: int, failures: list[str], seed: int = 0) -> str:
+    """What a run without metrics (``seed``'s of ``model`` on ``setting``) is waiting for, read from
+    its run directory: failed for good (stopped by numerical faults, in whichever sitting), failed in
+    the last recorded sitting, unfinished (at its last logged step), to be trained again (a history
+    without a checkpoint to resume from), trained but not yet evaluated, or not started."""
+    run = layout.run(setting, model, seed)
+    stopped = stop_reason(run / "history.jsonl")
     if stopped:
         return f"failed: {stopped[:120]}"
-    failed = failure_status(f"{setting.key} · {model}", failures) or failure_status(f"{setting.key} · dataset", failures)
+    label = f"{setting.key} · {model}" + (f" · seed {seed}" if seed else "")
+    failed = failure_status(label, failures) or failure_status(f"{setting.key} · dataset", failures)
     if failed:
         return failed
-    records = history_records(layout.run(setting, model) / "history.jsonl")
+    records = history_records(run / "history.jsonl")
     if not records:
         return "not started"
     step = records[-1][0]
     if step >= steps:
         return "trained, not yet evaluated"
-    if not (layout.run(setting, model) / CHECKPOINT).exists():
+    if not (run / CHECKPOINT).exists():
         return f"to be trained again: its history reached step {step} of {steps}, but it has no checkpoint to resume from"
     return f"unfinished: step {step} of {steps}"
+
+
+def unevaluated_seeds(layout: Layout, setting: Setting, model: str, seeds: int, steps: int, failures: list[str]) -> dict[int, str]:
+    """``{seed: status}`` (:func:`run_status`) of the seeds below ``seeds`` that a cell's across-seed
+    summaries still lack, for a cell that has some evaluated seed (a cell without any is pending as a
+    whole); seeds stopped for good by numerical faults are left to :func:`mdann.report.failed_trainings`."""
+    evaluated = {seed for seed, _, _ in _evaluated_seeds(layout, setting, model)}
+    if not evaluated:
+        return {}
+    statuses = {seed: run_status(layout, setting, model, steps, failures, seed) for seed in range(seeds) if seed not in evaluated}
+    return {seed: status for seed, status in statuses.items() if not status.startswith("failed: ")}
 
 
 def pending_summary(statuses: dict[str, str]) -> str:
