@@ -12,7 +12,7 @@ from typing import Any
 from mdann import _io, claims
 from mdann.config import short_number, training_defaults
 from mdann.experiments import EXPERIMENTS
-from mdann.runs import Layout, read_carried, stop_reason, unevaluated_seeds
+from mdann.runs import Layout, Setting, read_carried, stop_reason, unevaluated_seeds
 
 
 def collect(layout: Layout, names: list[str], carried: dict[str, Any] | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -54,12 +54,17 @@ def regenerated_datasets(layout: Layout, names: list[str]) -> dict[str, dict[str
     return found
 
 
+def _trained_cells(names: list[str]) -> list[tuple[Setting, str]]:
+    """``(setting, method)`` of every training the experiments ``names`` run, each once (a setting
+    shared by experiments, such as the ablation's and Table 2's, is read once)."""
+    return list(dict.fromkeys((s, m) for name in names for s in EXPERIMENTS[name].settings for m in EXPERIMENTS[name].trained_methods()))
+
+
 def failed_trainings(layout: Layout, names: list[str], seeds: int) -> dict[str, dict[str, str]]:
     """``{setting: {run: reason}}`` of the trainings of every seed that numerical faults stopped for
     good (:func:`mdann.runs.stop_reason`): their cells report the seeds that did train."""
     found: dict[str, dict[str, str]] = {}
-    cells = dict.fromkeys((s, m) for name in names for s in EXPERIMENTS[name].settings for m in EXPERIMENTS[name].trained_methods())
-    for (setting, method), seed in itertools.product(cells, range(seeds)):  # a setting shared by experiments is read once
+    for (setting, method), seed in itertools.product(_trained_cells(names), range(seeds)):
         run = layout.run(setting, method, seed)
         reason = stop_reason(run / "history.jsonl")
         if reason is not None:
@@ -79,8 +84,7 @@ def unevaluated_trainings(layout: Layout, names: list[str], seeds: int, steps: i
     """``{setting: {run: status}}`` of the seeds that cells with some evaluated seed still lack
     (:func:`mdann.runs.unevaluated_seeds`): what their across-seed summaries wait for."""
     found: dict[str, dict[str, str]] = {}
-    cells = dict.fromkeys((s, m) for name in names for s in EXPERIMENTS[name].settings for m in EXPERIMENTS[name].trained_methods())
-    for setting, method in cells:
+    for setting, method in _trained_cells(names):
         for seed, status in unevaluated_seeds(layout, setting, method, seeds, steps, failures).items():
             found.setdefault(setting.key, {})[layout.run(setting, method, seed).name] = status
     return found
