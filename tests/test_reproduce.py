@@ -210,7 +210,7 @@ def test_report_only_needs_a_reproduction(tmp_path, capsys):
     assert "holds no reproduction" in error and "\n" not in error
 
 
-def test_unfinished_training_is_resumed_from_its_checkpoint(tmp_path):
+def test_unfinished_training_is_resumed_from_its_checkpoint(tmp_path, capsys):
     chosen = preset("smoke")
     (setting,) = EXPERIMENTS["table1"].settings
     data = tmp_path / "data" / setting.key
@@ -252,8 +252,15 @@ def test_unfinished_training_is_resumed_from_its_checkpoint(tmp_path):
     from mdann.report import unevaluated_trainings
 
     failures = [f"{setting.key} · node · seed 2: the worker was killed"]
-    assert unevaluated_trainings(Layout(tmp_path), ["table1"], 3, chosen.steps, failures) == {setting.key: {
+    unevaluated = unevaluated_trainings(Layout(tmp_path), ["table1"], 3, chosen.steps, failures)
+    assert unevaluated == {setting.key: {
         "node-seed1": f"unfinished: step {half} of {chosen.steps}", "node-seed2": "failed in the last sitting: the worker was killed"}}
+    from mdann.cli import _print_results
+
+    capsys.readouterr()
+    _print_results({"unevaluated_trainings": unevaluated, "failed_trainings": {}}, [])  # the console says it too
+    (said,) = capsys.readouterr().out.strip().splitlines()
+    assert said.startswith("Seeds not yet evaluated") and f"{setting.key} node-seed1 (unfinished: step {half} of" in said
     assert unevaluated_trainings(Layout(tmp_path), ["table1"], 1, chosen.steps, failures) == {}  # seed 0 is all it asked for
 
 

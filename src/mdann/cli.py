@@ -548,6 +548,7 @@ def command_predict(args: argparse.Namespace) -> int:
 
 def _print_results(results: dict[str, Any], names: list[str]) -> None:
     from mdann.experiments import EXPERIMENTS
+    from mdann.report import incomplete_trainings_lines
     from mdann.runs import CARRIED_FILE
 
     for name in names:
@@ -556,6 +557,8 @@ def _print_results(results: dict[str, Any], names: list[str]) -> None:
             print(line)
     if results.get("carried_from"):
         print(f"\n†: carried ({CARRIED_FILE}) from {results['carried_from']}")
+    for line in incomplete_trainings_lines(results):
+        print("\n" + line.removeprefix("- "))
 
 
 def _report_command(command: str | None) -> str | None:

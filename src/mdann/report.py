@@ -97,6 +97,13 @@ def _unevaluated_trainings_line(unevaluated: dict[str, dict[str, str]]) -> list[
     return [f"- Seeds not yet evaluated, of cells that have others (their across-seed summaries count the evaluated ones): {cells}."]
 
 
+def incomplete_trainings_lines(results: dict[str, Any]) -> list[str]:
+    """The report's bullets on trainings that failed and seeds not yet evaluated (empty when neither):
+    what a reproduction still lacks beyond the cells its tables list as not yet run."""
+    return (_failed_trainings_line(results.get("failed_trainings", {}))
+            + _unevaluated_trainings_line(results.get("unevaluated_trainings", {})))
+
+
 def _regeneration_line(regenerated: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
     if not regenerated:
         return []
@@ -179,8 +186,7 @@ def markdown(results: dict[str, Any], names: list[str], context: dict[str, Any],
         floor = record["floor"]
         lines.append(f"  - {key}: {floor['integrator']} (floor mean {floor['mean']:.1e}, worst window {floor['max']:.1e})")
     lines += _regeneration_line(results.get("regenerated_datasets", {}))
-    lines += _failed_trainings_line(results.get("failed_trainings", {}))
-    lines += _unevaluated_trainings_line(results.get("unevaluated_trainings", {}))
+    lines += incomplete_trainings_lines(results)
     lines += [
         f"- Evaluation: every test trajectory rolled out from its true initial state with {E.method} (rtol {short_number(E.rtol)}, "
         f"atol {short_number(E.atol)}) "
