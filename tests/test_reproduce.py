@@ -615,6 +615,13 @@ def test_a_carried_cell_is_reported_from_its_record_and_not_trained(smoke_table2
     printed = capsys.readouterr().out.splitlines()
     assert any(line.startswith("NODE †") for line in printed) and any(line.startswith("CLNN  ") for line in printed)
     assert printed[-1] == "†: carried (carried.json) from results.json of an earlier machine"
+    # once every carried cell has a run directory of its own, nothing is carried and no † is explained
+    _carry(out, setting.key, {"clnn": recorded["clnn"]})
+    from mdann.reproduce import rebuild_report
+
+    rebuilt = rebuild_report(["table2"], "smoke", out)
+    assert "carried_from" not in rebuilt and "carried" not in rebuilt["table2"]["clnn"]
+    assert "†" not in (out / "report.md").read_text()
 
 
 def test_a_carried_record_that_is_not_one_is_refused(tmp_path, capsys):

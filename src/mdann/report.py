@@ -97,6 +97,14 @@ def _unevaluated_trainings_line(unevaluated: dict[str, dict[str, str]]) -> list[
     return [f"- Seeds not yet evaluated, of cells that have others (their across-seed summaries count the evaluated ones): {cells}."]
 
 
+def _holds_carried(value: Any) -> bool:
+    """Whether any results entry within ``value`` (nested dicts and lists) is carried: a carried
+    record whose cells have all been trained again gives the report no † to explain."""
+    if isinstance(value, dict):
+        return value.get("carried") is True or any(_holds_carried(item) for item in value.values())
+    return isinstance(value, list) and any(_holds_carried(item) for item in value)
+
+
 def incomplete_trainings_lines(results: dict[str, Any]) -> list[str]:
     """The report's bullets on trainings that failed and seeds not yet evaluated (empty when neither):
     what a reproduction still lacks beyond the cells its tables list as not yet run."""
@@ -235,7 +243,7 @@ def write_outputs(out: Path, names: list[str], context: dict[str, Any]) -> dict[
         "failed_trainings": failed_trainings(layout, names, context["seeds"]),
         "unevaluated_trainings": unevaluated_trainings(layout, names, context["seeds"], context["preset"]["steps"], failures),
     }
-    if carried["cells"]:
+    if _holds_carried(tables):
         results["carried_from"] = carried["source"]
     results["claims"] = [claim.to_json() for claim in claims.evaluate_claims(results, names)]
     written = {name: EXPERIMENTS[name].draw_figures(layout, tables[name], per_trajectory[name]) for name in names}
