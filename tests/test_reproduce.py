@@ -758,7 +758,7 @@ def test_a_sweep_of_several_seeds_reports_each_cells_spread_across_its_seeds():
         "mdann": {"100": dict(one)},
     }
     text = "\n".join(sweep.markdown(table, [], 3, {}, {}, None))
-    assert "mean ± std across the seeds evaluated so far (of 3" in text
+    assert "mean ± std across the seeds evaluated (of 3" in text
     assert "| 100 | 3.000e+00 ± 5.00e-01 (3) | 2.000e+00 (1) | |" in text  # one seed: its mean, no spread
     assert "The same by the tight solver:" in text and "| 100 | 1.500e+00 ± 2.50e-01 (2) | — | |" in text  # its own seeds
     table["mdann"]["100"]["carried"] = True

@@ -337,7 +337,7 @@ def _across_seeds_markdown(cells: list[tuple[tuple[str, ...], str, dict[str, Any
     """The across-seed table of the ``(leading cells, method, entry)`` cells that have two or more seeds
     evaluated (``columns`` naming the leading cells): each one's mean ± std over its seeds of the seeds'
     means over test trajectories, MSE_E also by the evaluations beside the protocol's."""
-    lines = [f"Across seeds (mean ± std over the seeds evaluated so far, of {seeds}, of each seed's mean over the test "
+    lines = [f"Across seeds (mean ± std over the seeds evaluated, of {seeds}, of each seed's mean over the test "
              f"trajectories; MSE_E also by the evaluations beside the protocol's, with their seeds in brackets{note}):", "",
              "| " + "".join(f"{column} | " for column in columns) + "method | seeds | MSE_q | MSE_E | MSE_q first 5 s | MSE_E first 5 s | "
              + " | ".join(f"MSE_E, {name} solver (seeds)" for name in EXTRA_EVALUATIONS) + " |",
@@ -599,7 +599,7 @@ class ParameterSweep(AbstractExperiment):
             lines.append("")
         lines += [FLOOR_NOTE.replace("The last row", "The last column"), ""]
         if seeds > 1:
-            lines += [f"MSE_E (J², 15 s), mean ± std across the seeds evaluated so far (of {seeds}; their number in brackets) "
+            lines += [f"MSE_E (J², 15 s), mean ± std across the seeds evaluated (of {seeds}; their number in brackets) "
                       "of each seed's mean over test trajectories; the tables above show the lowest seed's:", "", header, rule]
             for value in values:
                 cells = [_seed_cell(entry := table[m].get(f"{value:g}", {}), "mse_e", carried_mark(entry)) for m in MODEL_ORDER if m in table]
