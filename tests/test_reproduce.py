@@ -288,19 +288,30 @@ def test_a_preset_with_tight_evaluation_scores_each_run_and_the_floor_twice(tmp_
     assert (tmp_path / "runs" / "coupled-pendulum" / "node" / "metrics_tight.json").stat().st_mtime_ns == written
 
 
-def test_a_dataset_that_cannot_be_made_fails_its_setting_and_the_others_go_on(tmp_path):
+def test_a_dataset_that_cannot_be_made_fails_its_setting_and_the_others_go_on(tmp_path, capsys):
     """One setting's dataset refused (here a directory that holds another dataset) stops only its own
-    trainings: the other setting is trained and scored, and the report says why the first waits."""
+    trainings: the other setting is trained and scored, the report says why the first waits, and the
+    command prints the finished cells before it reports the failure."""
     setting = EXPERIMENTS["table2"].settings[0]
     data = tmp_path / "data" / setting.key
     data.mkdir(parents=True)
     (data / "dataset.json").write_text("{not json")
-    with pytest.raises(mdann.MdannError, match=rf"1 task\(s\) failed .*{setting.key} · dataset: "):
+    with pytest.raises(mdann.TasksFailedError, match=rf"1 task\(s\) failed .*{setting.key} · dataset: ") as failed:
         reproduce(["table1", "table2"], "smoke", tmp_path, models=["node"], workers=1, say=lambda line: None)
     assert (tmp_path / "runs" / "coupled-pendulum" / "node" / "metrics.json").exists()
     results = json.loads((tmp_path / "results.json").read_text())
     assert "table2" not in results or "node" not in results["table2"]
     assert results["pending"]["table2"]["node"].startswith("failed in the last sitting: ") and "dataset.json" in results["pending"]["table2"]["node"]
+    assert failed.value.results["pending"] == results["pending"]  # the error carries what was written
+    assert failed.value.results["table1"]["node"]["mse_q"]["mean"] == results["table1"]["node"]["mse_q"]["mean"]
+
+    capsys.readouterr()
+    assert main(["reproduce", "table1", "table2", "--preset", "smoke", "--out", str(tmp_path), "--models", "node", "--workers", "1"]) == 2
+    said = capsys.readouterr()
+    table1 = EXPERIMENTS["table1"].title
+    assert table1 in said.out and f"report: {tmp_path / 'report.md'}" in said.out  # the finished cell is shown
+    assert f"{results['table1']['node']['mse_q']['mean']:.2e}" in said.out
+    assert said.err.strip().splitlines()[-1].startswith("mdann: error: 1 task(s) failed")
 
 
 def test_a_sitting_interrupted_after_a_failure_still_records_it(tmp_path):

@@ -19,6 +19,7 @@ from mdann.errors import (
     DatasetError,
     MdannError,
     SimulationError,
+    TasksFailedError,
 )
 
 _LAZY = {
@@ -48,7 +49,7 @@ _SUBMODULES = ("systems",)
 
 __all__ = sorted(
     [*_MODULE_OF, *_SUBMODULES, "ConfigurationError", "ConstraintViolationError", "DatasetError", "MdannError",
-     "SimulationError", "__version__"]
+     "SimulationError", "TasksFailedError", "__version__"]
 )
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from mdann._version import __version__
-from mdann.errors import ConfigurationError, DatasetError, MdannError
+from mdann.errors import ConfigurationError, DatasetError, MdannError, TasksFailedError
 
 EXIT_USER_ERROR = 2
 
@@ -569,7 +569,6 @@ def _report_command(command: str | None) -> str | None:
 def command_reproduce(args: argparse.Namespace) -> int:
     import shlex
 
-    from mdann import _io
     from mdann.reproduce import rebuild_report, reproduce, resolve_experiments
 
     names = resolve_experiments(args.experiment)
@@ -586,16 +585,27 @@ def command_reproduce(args: argparse.Namespace) -> int:
             cluster = RayCluster(args.address, args.cpus_per_task, args.gpus_per_task, args.storage)
         elif args.address is not None or args.storage != "shared" or args.cpus_per_task != 1.0 or args.gpus_per_task != 0.0:
             raise ConfigurationError("--address, --storage, --cpus-per-task and --gpus-per-task need --executor ray")
-        results = reproduce(
-            names, args.preset, args.out, seeds=args.seeds, models=models, workers=args.workers, say=say, command=command, cluster=cluster,
-            accept_regenerated=args.accept_regenerated,
-        )
+        try:
+            results = reproduce(
+                names, args.preset, args.out, seeds=args.seeds, models=models, workers=args.workers, say=say, command=command, cluster=cluster,
+                accept_regenerated=args.accept_regenerated,
+            )
+        except TasksFailedError as error:  # the finished cells are shown before the failures are reported
+            _show_reproduction(error.results, names, args)
+            raise
+    _show_reproduction(results, names, args)
+    return 0
+
+
+def _show_reproduction(results: dict[str, Any], names: list[str], args: argparse.Namespace) -> None:
+    """Print a reproduction's results: as JSON with ``--json``, otherwise its tables and where its files are."""
+    from mdann import _io
+
     if args.json:
         print(_io.json_text(results))
-        return 0
+        return
     _print_results(results, names)
     print(f"\nreport: {args.out / 'report.md'}; results: {args.out / 'results.json'}; figures: {args.out / 'figures'}")
-    return 0
 
 
 def _mast_and_saved_control(args: argparse.Namespace):

@@ -34,5 +34,17 @@ class SimulationError(MdannError, RuntimeError):
         self.reason = reason
 
 
+class TasksFailedError(MdannError, RuntimeError):
+    """Some tasks of a reproduction failed; the rest were done and the report written without them.
+
+    ``results`` is what was written (the content of ``results.json``), so that a caller can still show
+    the finished cells before it reports the failures.
+    """
+
+    def __init__(self, message: str, results: dict):
+        super().__init__(message)
+        self.results = results
+
+
 class DatasetError(MdannError, ValueError):
     """A dataset on disk is missing, truncated, corrupt, non-finite or disagrees with its sidecar."""

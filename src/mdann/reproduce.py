@@ -30,7 +30,7 @@ import numpy as np
 
 from mdann import _io
 from mdann.catalog import METHOD_NAMES, method_model
-from mdann.errors import ConfigurationError, MdannError
+from mdann.errors import ConfigurationError, MdannError, TasksFailedError
 from mdann.experiments import (  # noqa: F401  (re-exported: the runner's public names)
     EXPERIMENTS,
     MODEL_ORDER,
@@ -744,7 +744,7 @@ def reproduce(
         _record_sitting(out, state, names, workers, began, time.perf_counter() - started, failures=failures, interrupted=False)
         results = write_outputs(out, names, _report_context(chosen, seeds, command, state, {s.key: prepared[s] for s in settings if s in prepared}))
     if failures:
-        raise MdannError(f"{len(failures)} task(s) failed (report written without them): " + "; ".join(failures))
+        raise TasksFailedError(f"{len(failures)} task(s) failed (report written without them): " + "; ".join(failures), results)
     return results
 
 
