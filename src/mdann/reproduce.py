@@ -704,7 +704,8 @@ def reproduce(
     accept_regenerated: bool = False,
 ) -> dict[str, Any]:
     """Run (or complete) the experiments with the budget of ``preset_name`` into ``out``; write the
-    report, ``results.json`` and the figures; return the results. The tasks run in ``workers`` local
+    report, ``results.json`` and the figures; return the results (when some tasks failed, raise
+    :class:`TasksFailedError` with them, after writing the rest). The tasks run in ``workers`` local
     processes (default: min(2, CPU cores)), or on the Ray ``cluster`` when one is given (``workers``
     at a time, default: as many as its CPUs allow)."""
 
