@@ -312,6 +312,8 @@ def test_a_dataset_that_cannot_be_made_fails_its_setting_and_the_others_go_on(tm
     assert table1 in said.out and f"report: {tmp_path / 'report.md'}" in said.out  # the finished cell is shown
     assert f"{results['table1']['node']['mse_q']['mean']:.2e}" in said.out
     assert said.err.strip().splitlines()[-1].startswith("mdann: error: 1 task(s) failed")
+    assert main(["reproduce", "table1", "table2", "--preset", "smoke", "--out", str(tmp_path), "--models", "node", "--workers", "1", "--json"]) == 2
+    assert json.loads(capsys.readouterr().out)["pending"] == results["pending"]  # --json: the results, then the error
 
 
 def test_a_sitting_interrupted_after_a_failure_still_records_it(tmp_path):
